@@ -1,0 +1,21 @@
+# Fresh machine: only Python ≥ 3.11, pip and make are needed; uv is bootstrapped.
+PYTHON ?= python3
+UV := $(shell command -v uv 2>/dev/null || echo "$(PYTHON) -m uv")
+
+.PHONY: demo test bench lint uv sync
+
+uv:
+	@command -v uv >/dev/null 2>&1 || $(PYTHON) -m uv --version >/dev/null 2>&1 \
+		|| $(PYTHON) -m pip install --quiet uv
+
+sync: uv
+	$(UV) sync --locked
+
+demo: sync
+	$(UV) run sphnn demo
+
+test: sync
+	$(UV) run pytest
+
+lint: sync
+	$(UV) run ruff check src tests benchmarks

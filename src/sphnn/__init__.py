@@ -1,0 +1,29 @@
+"""sphnn: stochastic port-Hamiltonian systems and port-Hamiltonian neural networks.
+
+The public surface (SPEC §8) is re-exported here.
+"""
+
+from __future__ import annotations
+
+import jax
+
+__version__ = "0.1.0"
+
+
+def enable_x64(enabled: bool = True) -> None:
+    """Switch JAX to float64 (tests of orders and conservation run in float64).
+
+    Also honoured from the environment: ``JAX_ENABLE_X64=1``."""
+    jax.config.update("jax_enable_x64", bool(enabled))
+
+
+from . import calculus, schemes, systems  # noqa: E402
+from .calculus import coisotropy_residual, generator, ito_correction  # noqa: E402
+from .simulate import SimulationError, simulate  # noqa: E402
+from .structure import PHS, canonical_J  # noqa: E402
+from .trajectory import Trajectory  # noqa: E402
+
+__all__ = [
+    "PHS", "SimulationError", "Trajectory", "calculus", "canonical_J", "coisotropy_residual",
+    "enable_x64", "generator", "ito_correction", "schemes", "simulate", "systems",
+]

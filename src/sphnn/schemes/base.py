@@ -1,0 +1,37 @@
+"""The scheme interface shared by every integrator (explicit and implicit).
+
+A scheme is a small immutable object that *declares* what it is (its strong
+and weak order, the calculus it converges to, what it preserves) and offers one
+pure ``step``; :func:`sphnn.simulate` is the only driver loop.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import ClassVar
+
+import equinox as eqx
+from jaxtyping import Array, Float
+
+Control = Callable[[Float[Array, ""], Float[Array, " n"]], Float[Array, " m"]]
+
+
+class AbstractScheme(eqx.Module):
+    """One step ``x_k -> x_{k+1}`` of an SDE scheme for a :class:`sphnn.PHS`.
+
+    ``step(system, t, h, x, dW, control)`` returns ``(x_next, aux)`` where ``aux``
+    is a dict of per-step scalars: an implicit scheme reports ``"converged"``
+    and its discrete energy balance terms (``"dissipated"``, ``"supplied"``,
+    ``"noise"``); an explicit scheme returns ``{}``. ``control(t, x)`` is the
+    input (the system's default input when the simulation is given none).
+    """
+
+    name: ClassVar[str]
+    strong_order: ClassVar[float]
+    weak_order: ClassVar[float]
+    calculus: ClassVar[str]  # "ito" or "stratonovich": the SDE it converges to
+    preserves: ClassVar[str] = "nothing in particular"
+    implicit: ClassVar[bool] = False
+
+    def step(self, system, t, h, x, dW, control: Control):
+        raise NotImplementedError

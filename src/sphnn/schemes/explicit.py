@@ -1,0 +1,87 @@
+"""Explicit schemes: Euler–Maruyama, stochastic Heun, Milstein.
+
+They are written here, not taken from Diffrax, because the driver loop of
+:func:`sphnn.simulate` is one ``lax.scan`` over all paths, and the port
+structure (``B = [ε_S V_S, ε_C G diag(u), Σ]``) is applied as products, never
+formed; see ``docs/benchmarks.md`` for the measured cost of Diffrax's loop.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import jax
+import numpy as np
+
+from ..calculus import drift_correction
+from .base import AbstractScheme
+
+
+class EulerMaruyama(AbstractScheme):
+    """``x' = x + b(x) h + B(x) ΔW`` with ``b`` the Itô drift.
+
+    Converges to the Itô solution: strong order ½ (1 for additive noise),
+    weak order 1.
+    """
+
+    name: ClassVar[str] = "euler_maruyama"
+    strong_order: ClassVar[float] = 0.5
+    weak_order: ClassVar[float] = 1.0
+    calculus: ClassVar[str] = "ito"
+
+    def step(self, system, t, h, x, dW, control):
+        u = control(t, x)
+        return x + system.drift(t, x, u) * h + system.noise_increment(t, x, dW, u), {}
+
+
+class Heun(AbstractScheme):
+    """Stochastic Heun (trapezoidal predictor-corrector) on the Stratonovich form::
+
+        x̃  = x + f(x) h + B(x) ΔW
+        x' = x + ½ (f(x) + f(x̃)) h + ½ (B(x) + B(x̃)) ΔW
+
+    with ``f`` the Stratonovich drift. Converges to the Stratonovich solution:
+    strong order ½ in general, 1 for additive or commutative noise; weak order 1.
+    """
+
+    name: ClassVar[str] = "heun"
+    strong_order: ClassVar[float] = 0.5
+    weak_order: ClassVar[float] = 1.0
+    calculus: ClassVar[str] = "stratonovich"
+
+    def step(self, system, t, h, x, dW, control):
+        u = control(t, x)
+        f0 = system.stratonovich_drift(t, x, u)
+        g0 = system.noise_increment(t, x, dW, u)
+        xp = x + f0 * h + g0
+        up = control(t + h, xp)
+        f1 = system.stratonovich_drift(t + h, xp, up)
+        g1 = system.noise_increment(t + h, xp, dW, up)
+        return x + 0.5 * (f0 + f1) * h + 0.5 * (g0 + g1), {}
+
+
+class Milstein(AbstractScheme):
+    """Milstein scheme for commutative noise (Itô form)::
+
+        x' = x + b h + B ΔW + ½ Σ_{k,l} (D B_k) B_l (ΔW_k ΔW_l − C_kl h)
+           = x + b h + B ΔW + ½ D(BΔW)[BΔW] − c_all(x) h
+
+    where ``c_all = ½ Σ_{k,l} C_kl (D B_k) B_l``; one Jacobian-vector product a
+    step. Strong order 1 for scalar, diagonal or commutative noise (Lévy areas
+    are not simulated, so ½ otherwise); weak order 1.
+    """
+
+    name: ClassVar[str] = "milstein"
+    strong_order: ClassVar[float] = 1.0
+    weak_order: ClassVar[float] = 1.0
+    calculus: ClassVar[str] = "ito"
+
+    def step(self, system, t, h, x, dW, control):
+        u = control(t, x)
+        noise = lambda z: system.noise_increment(t, z, dW, u)
+        g, dg = jax.jvp(noise, (x,), (noise(x),))
+        x_next = x + system.drift(t, x, u) * h + g
+        if system.has_state_dependent_noise:
+            every = np.ones(system.noise_dim, bool)
+            x_next = x_next + 0.5 * dg - drift_correction(system, t, x, u, every) * h
+        return x_next, {}

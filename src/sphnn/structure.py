@@ -1,0 +1,525 @@
+"""The stochastic port-Hamiltonian system (SPHS) as an immutable Equinox module.
+
+Itô form (paper eq. ``new``, ``eq:phs_drift``; SPEC §1)::
+
+    dX = [ (J(X) − R(X)) ∇H(X) + G(X) u ] dt + Σ(X) dW
+    y  = G(X)ᵀ ∇H(X),        z = Σ(X)ᵀ ∇H(X)
+
+with ``J = −Jᵀ`` and ``R = Rᵀ ⪰ 0``. The same object can carry a Stratonovich
+noise (``convention="stratonovich"``), a structure driver ``Z = t + ε_S W^S``
+and control drivers ``Z^C_i = t + ε_C W^{C,i}`` (paper eq. ``lcsphs``), both
+always Stratonovich, and a correlation matrix ``C`` between all Brownian
+columns ``B(x) = [ε_S V_S, ε_C G diag(u), Σ]``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+from jaxtyping import Array, Float
+
+from .calculus import drift_correction
+
+Matrix = Any  # array, lineax operator, or a callable x -> either
+Convention = Literal["ito", "stratonovich"]
+
+
+def canonical_J(d: int) -> Float[Array, "2d 2d"]:
+    """Canonical symplectic matrix ``[[0, I], [−I, 0]]`` for ``x = (q, p) ∈ R^{2d}``."""
+    eye = jnp.eye(d)
+    zero = jnp.zeros((d, d))
+    return jnp.block([[zero, eye], [-eye, zero]])
+
+
+def matvec(M, v):
+    """``M v`` for a dense matrix or a lineax operator (never materialised)."""
+    if isinstance(M, lx.AbstractLinearOperator):
+        return M.mv(v)
+    return M @ v
+
+
+def rmatvec(M, v):
+    """``Mᵀ v`` for a dense matrix or a lineax operator."""
+    if isinstance(M, lx.AbstractLinearOperator):
+        return M.transpose().mv(v)
+    return M.T @ v
+
+
+def as_dense(M) -> Array:
+    """Materialise a dense matrix or a lineax operator."""
+    if isinstance(M, lx.AbstractLinearOperator):
+        return M.as_matrix()
+    return jnp.asarray(M)
+
+
+def operator_shape(M) -> tuple[int, int]:
+    if isinstance(M, lx.AbstractLinearOperator):
+        return (M.out_size(), M.in_size())
+    return tuple(jnp.shape(M))  # type: ignore[return-value]
+
+
+def _is_constant(M) -> bool:
+    return M is None or not callable(M) or isinstance(M, lx.AbstractLinearOperator)
+
+
+def _evaluate(M, x):
+    """Evaluate a structure field at ``x``: arrays/operators are constant."""
+    if M is None:
+        return None
+    if _is_constant(M):
+        return M
+    return M(x)
+
+
+def _to_field(M):
+    if M is None or isinstance(M, lx.AbstractLinearOperator) or callable(M):
+        return M
+    return jnp.asarray(M, dtype=float)
+
+
+class PHS(eqx.Module):
+    """A stochastic port-Hamiltonian system.
+
+    Parameters
+    ----------
+    hamiltonian:
+        ``H: R^n -> R``, any JAX-traceable function (or Equinox module).
+    J, R, G, noise:
+        Interconnection (skew), dissipation (symmetric PSD), input port
+        ``(n, m_u)`` and noise ``Σ`` ``(n, m)``: each an array, a callable
+        ``x -> array``, or a ``lineax`` linear operator (for large sparse
+        structure, e.g. :func:`sphnn.systems.agents_ring`).
+    convention:
+        How ``Σ dW`` is read: ``"ito"`` or ``"stratonovich"``.
+    structure_noise, control_noise:
+        ``ε_S`` and ``ε_C`` of the drivers ``t + ε W`` (always Stratonovich).
+    correlation:
+        ``C`` with ``d⟨W^k, W^l⟩ = C_kl dt`` over all Brownian columns in the
+        order ``[structure, controls, noise]``; identity by default.
+    control:
+        Default input ``u(t, x)`` entering through ``G`` (e.g. a forcing),
+        used when a simulation is given no control of its own.
+    extra_drift:
+        A drift term ``x -> a(x)`` outside the ``(J − R)∇H`` form, written in
+        the system's own convention. It appears when a system is converted
+        between Itô and Stratonovich (:meth:`to_ito`, :meth:`to_stratonovich`).
+    state_dim:
+        Needed only when ``J`` is a callable.
+    validate:
+        Check the structure at a probe state on construction (skipped under
+        tracing).
+    """
+
+    hamiltonian: Callable
+    J: Matrix
+    R: Matrix
+    G: Matrix
+    noise: Matrix
+    convention: Convention = eqx.field(static=True)
+    structure_noise: float = eqx.field(static=True)
+    control_noise: float = eqx.field(static=True)
+    correlation: Array | None
+    control: Callable | None
+    extra_drift: Callable | None
+    state_dim: int = eqx.field(static=True)
+    input_dim: int = eqx.field(static=True)
+    base_noise_dim: int = eqx.field(static=True)
+    name: str = eqx.field(static=True)
+    params: tuple = eqx.field(static=True)
+
+    def __init__(
+        self,
+        hamiltonian: Callable,
+        J: Matrix,
+        R: Matrix = None,
+        G: Matrix = None,
+        noise: Matrix = None,
+        convention: Convention = "ito",
+        structure_noise: float = 0.0,
+        control_noise: float = 0.0,
+        correlation=None,
+        *,
+        control: Callable | None = None,
+        extra_drift: Callable | None = None,
+        state_dim: int | None = None,
+        name: str = "custom",
+        params: dict | None = None,
+        validate: bool = True,
+        probe: Array | None = None,
+    ):
+        if convention not in ("ito", "stratonovich"):
+            raise ValueError(
+                f"convention must be 'ito' or 'stratonovich', got {convention!r}"
+            )
+        if not callable(hamiltonian):
+            raise ValueError(
+                f"hamiltonian must be a callable x -> scalar, got {type(hamiltonian).__name__}"
+            )
+        self.hamiltonian = hamiltonian
+        self.J = _to_field(J)
+        self.R = _to_field(R)
+        self.G = _to_field(G)
+        self.noise = _to_field(noise)
+        self.convention = convention
+        self.structure_noise = float(structure_noise)
+        self.control_noise = float(control_noise)
+        self.control = control
+        self.extra_drift = extra_drift
+        self.name = name
+        self.params = tuple(sorted((params or {}).items()))
+
+        if _is_constant(self.J):
+            shape = operator_shape(self.J)
+            if len(shape) != 2 or shape[0] != shape[1]:
+                raise ValueError(f"J must be a square (n, n) matrix, got shape {shape}")
+            n = shape[0]
+            if state_dim is not None and state_dim != n:
+                raise ValueError(f"state_dim={state_dim} but J has shape {shape}")
+        elif state_dim is None:
+            if probe is None:
+                raise ValueError("J is a callable: pass state_dim (or a probe state)")
+            n = int(jnp.shape(probe)[0])
+        else:
+            n = int(state_dim)
+        self.state_dim = n
+        x = _probe_state(n) if probe is None else jnp.asarray(probe, dtype=float)
+
+        G0 = _evaluate(self.G, x)
+        self.input_dim = 0 if G0 is None else operator_shape(G0)[1]
+        S0 = _evaluate(self.noise, x)
+        self.base_noise_dim = 0 if S0 is None else operator_shape(S0)[1]
+
+        M = self.noise_dim
+        if correlation is None:
+            self.correlation = None
+        else:
+            C = jnp.asarray(correlation, dtype=float)
+            if C.shape != (M, M):
+                raise ValueError(
+                    f"correlation must be ({M}, {M}) over the Brownian columns "
+                    f"[structure, controls, noise], got shape {C.shape}"
+                )
+            _check_correlation(C)
+            self.correlation = C
+
+        if validate and not _is_traced(x, self):
+            self.validate(x[None])
+
+    # ----------------------------------------------------------------- sizes
+    @property
+    def noise_dim(self) -> int:
+        """Number of Brownian columns ``M`` of ``B = [ε_S V_S, ε_C G diag(u), Σ]``."""
+        return (
+            (1 if self.structure_noise else 0)
+            + (self.input_dim if self.control_noise else 0)
+            + self.base_noise_dim
+        )
+
+    @property
+    def is_stochastic(self) -> bool:
+        return self.noise_dim > 0
+
+    @property
+    def stratonovich_mask(self) -> np.ndarray:
+        """Which Brownian columns are Stratonovich (drivers always; Σ by convention)."""
+        strat = self.convention == "stratonovich"
+        return np.array(
+            [True] * (1 if self.structure_noise else 0)
+            + [True] * (self.input_dim if self.control_noise else 0)
+            + [strat] * self.base_noise_dim,
+            dtype=bool,
+        )
+
+    @property
+    def has_state_dependent_noise(self) -> bool:
+        """False when every Brownian column is constant in ``x`` (no Itô correction)."""
+        return bool(
+            self.structure_noise
+            or (self.control_noise and not _is_constant(self.G))
+            or not _is_constant(self.noise)
+        )
+
+    # ---------------------------------------------------------- evaluations
+    def J_at(self, x):
+        return _evaluate(self.J, x)
+
+    def R_at(self, x):
+        return _evaluate(self.R, x)
+
+    def G_at(self, x):
+        return _evaluate(self.G, x)
+
+    def noise_at(self, x):
+        return _evaluate(self.noise, x)
+
+    def grad_H(self, x: Float[Array, " n"]) -> Float[Array, " n"]:
+        """``∇H(x)``."""
+        return jax.grad(self.hamiltonian)(x)
+
+    def default_input(self, t, x) -> Float[Array, " m_u"]:
+        """The system's own input ``u(t, x)`` (zero without a default control)."""
+        if self.control is None:
+            return jnp.zeros((self.input_dim,), dtype=jnp.result_type(x))
+        return jnp.reshape(jnp.asarray(self.control(t, x), dtype=jnp.result_type(x)),
+                           (self.input_dim,))
+
+    def structure_field(self, x: Float[Array, " n"]) -> Float[Array, " n"]:
+        """``V_S(x) = (J(x) − R(x)) ∇H(x)``."""
+        e = self.grad_H(x)
+        f = matvec(self.J_at(x), e)
+        Rx = self.R_at(x)
+        if Rx is not None:
+            f = f - matvec(Rx, e)
+        return f
+
+    def declared_drift(self, t, x, u=None) -> Float[Array, " n"]:
+        """The drift as written, ``(J − R)∇H + G u (+ extra drift)``, in the
+        system's own convention (no correction)."""
+        f = self.structure_field(x)
+        if self.input_dim:
+            u = self.default_input(t, x) if u is None else u
+            f = f + matvec(self.G_at(x), u)
+        if self.extra_drift is not None:
+            f = f + self.extra_drift(x)
+        return f
+
+    def drift(self, t, x: Float[Array, " n"], u=None) -> Float[Array, " n"]:
+        """The Itô drift ``b(x)``: declared drift plus the Itô correction
+        ``½ Σ_{k Strat} Σ_l C_kl (D B_k) B_l`` (SPEC §1, Theorem ``conv``)."""
+        f = self.declared_drift(t, x, u)
+        if self.has_state_dependent_noise and self.stratonovich_mask.any():
+            f = f + drift_correction(self, t, x, u, self.stratonovich_mask)
+        return f
+
+    def stratonovich_drift(self, t, x, u=None) -> Float[Array, " n"]:
+        """The Stratonovich drift: declared drift minus the Itô-to-Stratonovich
+        correction of the Itô-read columns."""
+        f = self.declared_drift(t, x, u)
+        ito = ~self.stratonovich_mask
+        if self.has_state_dependent_noise and ito.any():
+            f = f - drift_correction(self, t, x, u, ito)
+        return f
+
+    def noise_increment(self, t, x, dW: Float[Array, " M"], u=None) -> Float[Array, " n"]:
+        """``B(x) dW = ε_S V_S dW^S + ε_C G (u ⊙ dW^C) + Σ dW^N`` without forming B."""
+        out = jnp.zeros_like(x)
+        i = 0
+        if self.structure_noise:
+            out = out + self.structure_noise * self.structure_field(x) * dW[0]
+            i = 1
+        if self.control_noise and self.input_dim:
+            u = self.default_input(t, x) if u is None else u
+            dWc = dW[i : i + self.input_dim]
+            out = out + self.control_noise * matvec(self.G_at(x), u * dWc)
+            i += self.input_dim
+        if self.base_noise_dim:
+            out = out + matvec(self.noise_at(x), dW[i:])
+        return out
+
+    def diffusion(self, t, x: Float[Array, " n"], u=None):
+        """All Brownian columns ``B(x) = [ε_S V_S, ε_C G diag(u), Σ]``, ``(n, M)``.
+
+        With only ``Σ`` present the matrix or operator ``Σ(x)`` itself is returned
+        (a lineax operator stays an operator)."""
+        if not (self.structure_noise or self.control_noise):
+            S = self.noise_at(x)
+            return jnp.zeros((self.state_dim, 0)) if S is None else S
+        cols = []
+        if self.structure_noise:
+            cols.append(self.structure_noise * self.structure_field(x)[:, None])
+        if self.control_noise and self.input_dim:
+            u = self.default_input(t, x) if u is None else u
+            cols.append(self.control_noise * as_dense(self.G_at(x)) * u[None, :])
+        if self.base_noise_dim:
+            cols.append(as_dense(self.noise_at(x)))
+        return jnp.concatenate(cols, axis=1)
+
+    def output(self, t, x: Float[Array, " n"]) -> Float[Array, " m_u"]:
+        """Power-conjugate output ``y = G(x)ᵀ ∇H(x)``."""
+        if not self.input_dim:
+            return jnp.zeros((0,), dtype=jnp.result_type(x))
+        return rmatvec(self.G_at(x), self.grad_H(x))
+
+    def noise_output(self, t, x) -> Float[Array, " m"]:
+        """Noise-port output ``z = Σ(x)ᵀ ∇H(x)``."""
+        if not self.base_noise_dim:
+            return jnp.zeros((0,), dtype=jnp.result_type(x))
+        return rmatvec(self.noise_at(x), self.grad_H(x))
+
+    # ----------------------------------------------------------- conventions
+    def _replace(self, **changes) -> PHS:
+        fields = dict(
+            hamiltonian=self.hamiltonian, J=self.J, R=self.R, G=self.G, noise=self.noise,
+            convention=self.convention, structure_noise=self.structure_noise,
+            control_noise=self.control_noise, correlation=self.correlation,
+            control=self.control, extra_drift=self.extra_drift, state_dim=self.state_dim,
+            name=self.name, params=dict(self.params), validate=False,
+        )
+        fields.update(changes)
+        return PHS(**fields)
+
+    def _shifted(self, sign: float, mask: np.ndarray, convention: Convention) -> PHS:
+        if self.base_noise_dim == 0 or _is_constant(self.noise) or self.convention == convention:
+            return self._replace(convention=convention)
+        old, extra = self, self.extra_drift
+
+        def new_extra(x):
+            c = sign * drift_correction(old, 0.0, x, None, mask)
+            return c if extra is None else extra(x) + c
+
+        return self._replace(convention=convention, extra_drift=new_extra)
+
+    def to_ito(self) -> PHS:
+        """The same SDE with ``Σ`` read in the Itô sense: the correction
+        ``½ Σ_{k∈Σ} Σ_l C_kl (D Σ_k) B_l`` moves into the drift."""
+        mask = np.zeros(self.noise_dim, bool)
+        mask[self.noise_dim - self.base_noise_dim :] = True
+        return self._shifted(+1.0, mask, "ito")
+
+    def to_stratonovich(self) -> PHS:
+        """The same SDE with ``Σ`` read in the Stratonovich sense."""
+        mask = np.zeros(self.noise_dim, bool)
+        mask[self.noise_dim - self.base_noise_dim :] = True
+        return self._shifted(-1.0, mask, "stratonovich")
+
+    # ------------------------------------------------------------ validation
+    def validate(self, xs: Float[Array, "k n"] | None = None, *, rtol: float | None = None) -> PHS:
+        """Check the structure at the states ``xs`` (``(k, n)`` or ``(n,)``).
+
+        Raises a ``ValueError`` naming the field, the state and the size of the
+        violation: J not skew, R not symmetric PSD, wrong shapes of G and Σ,
+        non-finite values. Returns ``self`` so that it chains.
+        """
+        n = self.state_dim
+        xs = _probe_state(n)[None] if xs is None else jnp.atleast_2d(jnp.asarray(xs, float))
+        if xs.shape[-1] != n:
+            raise ValueError(f"validate: states must have {n} components, got shape {xs.shape}")
+        tol = rtol if rtol is not None else (1e-8 if xs.dtype == jnp.float64 else 1e-4)
+        for x in np.asarray(xs):
+            x = jnp.asarray(x)
+            H = self.hamiltonian(x)
+            if jnp.shape(H) != ():
+                raise ValueError(f"hamiltonian must return a scalar, got shape {jnp.shape(H)}")
+            _finite("hamiltonian", H, x)
+            _finite("grad_H", self.grad_H(x), x)
+            _check_square("J", self.J_at(x), n, x)
+            _check_skew(self.J_at(x), x, tol)
+            if self.R is not None:
+                _check_square("R", self.R_at(x), n, x)
+                _check_psd(self.R_at(x), x, tol)
+            if self.G is not None:
+                _check_rows("G", self.G_at(x), n, x, self.input_dim)
+            if self.noise is not None:
+                _check_rows("noise", self.noise_at(x), n, x, self.base_noise_dim)
+        return self
+
+
+# ---------------------------------------------------------------- checking
+def _probe_state(n: int) -> Array:
+    # A fixed, generic state: zeros would make ∇H vanish for most systems.
+    return 0.3 * jnp.asarray(np.random.default_rng(0).standard_normal(n))
+
+
+def _is_traced(x, tree) -> bool:
+    leaves = jax.tree_util.tree_leaves(eqx.filter(tree, eqx.is_array))
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in [x, *leaves])
+
+
+def _fmt(x) -> str:
+    x = np.asarray(x)
+    if x.size > 6:
+        return f"[{', '.join(f'{v:.3g}' for v in x[:6])}, ...] (n={x.size})"
+    return "[" + ", ".join(f"{v:.3g}" for v in x) + "]"
+
+
+def _finite(field, value, x):
+    if isinstance(value, lx.AbstractLinearOperator):
+        return
+    if not bool(jnp.all(jnp.isfinite(jnp.asarray(value)))):
+        raise ValueError(f"{field} is not finite at x = {_fmt(x)}")
+
+
+def _check_square(field, M, n, x):
+    shape = operator_shape(M)
+    if shape != (n, n):
+        raise ValueError(f"{field} must have shape ({n}, {n}), got {shape} at x = {_fmt(x)}")
+    _finite(field, M, x)
+
+
+def _check_rows(field, M, n, x, cols):
+    shape = operator_shape(M)
+    if len(shape) != 2 or shape[0] != n or shape[1] != cols:
+        raise ValueError(
+            f"{field} must have shape ({n}, {cols}) (state_dim rows), got {shape} at x = {_fmt(x)}"
+        )
+    _finite(field, M, x)
+
+
+_DENSE_LIMIT = 512  # above this, structure is checked with random probes
+
+
+def _quadratic_forms(M, n, k=8):
+    """Random bilinear forms ``(uᵀMv, vᵀMu, vᵀMv, |u||v|)`` for large operators."""
+    rng = np.random.default_rng(1)
+    U = jnp.asarray(rng.standard_normal((k, n)))
+    V = jnp.asarray(rng.standard_normal((k, n)))
+    MV = jax.vmap(lambda v: matvec(M, v))(V)
+    MU = jax.vmap(lambda u: matvec(M, u))(U)
+    return (jnp.sum(U * MV, 1), jnp.sum(V * MU, 1), jnp.sum(V * MV, 1),
+            jnp.linalg.norm(U, axis=1) * jnp.linalg.norm(V, axis=1), MV)
+
+
+def _check_skew(J, x, tol):
+    n = operator_shape(J)[0]
+    if n <= _DENSE_LIMIT:
+        A = as_dense(J)
+        violation = float(jnp.max(jnp.abs(A + A.T)))
+        scale = max(1.0, float(jnp.max(jnp.abs(A))))
+    else:
+        uMv, vMu, _, norms, MV = _quadratic_forms(J, n)
+        violation = float(jnp.max(jnp.abs(uMv + vMu) / norms))
+        scale = max(1.0, float(jnp.max(jnp.abs(MV))))
+    if violation > tol * scale:
+        raise ValueError(
+            f"J must be skew-symmetric (J = -Jᵀ): max|J + Jᵀ| = {violation:.3g} at x = {_fmt(x)}"
+        )
+
+
+def _check_psd(R, x, tol):
+    n = operator_shape(R)[0]
+    if n <= _DENSE_LIMIT:
+        A = as_dense(R)
+        asym = float(jnp.max(jnp.abs(A - A.T)))
+        scale = max(1.0, float(jnp.max(jnp.abs(A))))
+        min_eig = float(jnp.min(jnp.linalg.eigvalsh(0.5 * (A + A.T)))) if n else 0.0
+    else:
+        uMv, vMu, vMv, norms, MV = _quadratic_forms(R, n)
+        asym = float(jnp.max(jnp.abs(uMv - vMu) / norms))
+        scale = max(1.0, float(jnp.max(jnp.abs(MV))))
+        min_eig = float(jnp.min(vMv / norms))  # Rayleigh quotients: a necessary check
+    if asym > tol * scale:
+        raise ValueError(
+            f"R must be symmetric: max|R − Rᵀ| = {asym:.3g} at x = {_fmt(x)}"
+        )
+    if min_eig < -tol * scale:
+        raise ValueError(
+            f"R must be positive semi-definite: min eigenvalue {min_eig:.3g} at x = {_fmt(x)}"
+        )
+
+
+def _check_correlation(C):
+    asym = float(jnp.max(jnp.abs(C - C.T))) if C.size else 0.0
+    if asym > 1e-10:
+        raise ValueError(f"correlation must be symmetric: max|C − Cᵀ| = {asym:.3g}")
+    if C.size:
+        min_eig = float(jnp.min(jnp.linalg.eigvalsh(C)))
+        if min_eig < -1e-10:
+            raise ValueError(
+                f"correlation must be positive semi-definite: min eigenvalue {min_eig:.3g}"
+            )

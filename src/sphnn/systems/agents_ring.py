@@ -1,0 +1,70 @@
+"""Agents on a ring (paper §4.3, Ehrhardt–Kruse–Tordeux), with matrix-free operators."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import lineax as lx
+
+from ..structure import PHS
+
+
+def ring_difference(v):
+    """``(D v)_n = v_{n+1} − v_n`` (indices mod N)."""
+    return jnp.roll(v, -1) - v
+
+
+def ring_difference_T(v):
+    """``(Dᵀ v)_n = v_{n−1} − v_n``."""
+    return jnp.roll(v, 1) - v
+
+
+def agents_ring(N: int = 10, alpha: float = 1.0, beta: float = 0.5, sigma: float = 0.1,
+                length: float | None = None) -> PHS:
+    """``N`` agents on a ring, state ``Z = (Q, p) ∈ R^{2N}`` (headways, velocities)::
+
+        dQ_n = (p_{n+1} − p_n) dt
+        dp_n = α²(Q_n − Q_{n−1}) dt + β(p_{n+1} − 2p_n + p_{n−1}) dt + σ dW_n
+
+    i.e. ``H = Σ (αQ_n)²/2 + Σ p_n²/2``, ``J = [[0, D], [−Dᵀ, 0]]``,
+    ``R = [[0, 0], [0, β DᵀD]]``, ``Σ = [0; σ I]``, ``G = [0; I]`` (a force on
+    each agent). J, R, G and Σ are ``lineax`` operators built from ``jnp.roll``:
+    no 2N×2N matrix exists, so N = 10⁴ runs. ``Σ Q_n`` is conserved on every
+    path and the mean velocity is a Brownian motion with variance ``σ² t / N``.
+    ``length`` (the ring length, ``Σ Q_n``) only sets the default initial state.
+    (The paper's ``U'(Q_{n−q})`` is read as ``U'(Q_{n−1})``.)
+    """
+    if N < 2:
+        raise ValueError(f"agents_ring needs N ≥ 2 agents, got {N}")
+    if beta < 0:
+        raise ValueError(f"agents_ring needs beta ≥ 0, got {beta}")
+    dtype = jnp.zeros(()).dtype
+    state = jax.ShapeDtypeStruct((2 * N,), dtype)
+    agents = jax.ShapeDtypeStruct((N,), dtype)
+
+    def J_mv(z):
+        Q, p = z[:N], z[N:]
+        return jnp.concatenate([ring_difference(p), -ring_difference_T(Q)])
+
+    def R_mv(z):
+        p = z[N:]
+        return jnp.concatenate([jnp.zeros_like(p), beta * ring_difference_T(ring_difference(p))])
+
+    def lift(w):
+        return jnp.concatenate([jnp.zeros_like(w), w])
+
+    J = lx.FunctionLinearOperator(J_mv, state)
+    R = lx.FunctionLinearOperator(R_mv, state, (lx.symmetric_tag, lx.positive_semidefinite_tag))
+    G = lx.FunctionLinearOperator(lift, agents)
+    noise = lx.FunctionLinearOperator(lambda w: sigma * lift(w), agents) if sigma else None
+    H = lambda z: 0.5 * alpha**2 * jnp.sum(z[:N] ** 2) + 0.5 * jnp.sum(z[N:] ** 2)
+    return PHS(H, J, R=R, G=G, noise=noise, name="agents_ring",
+               params=dict(N=N, alpha=alpha, beta=beta, sigma=sigma, length=length))
+
+
+def agents_ring_initial(N: int = 10, length: float | None = None, **_) -> jnp.ndarray:
+    """Equal headways ``Q_n = length/N`` (``length = N`` by default) and a velocity
+    perturbation ``p_n = 0.1 sin(2πn/N)``."""
+    length = float(N if length is None else length)
+    n = jnp.arange(N)
+    return jnp.concatenate([jnp.full((N,), length / N), 0.1 * jnp.sin(2 * jnp.pi * n / N)])
