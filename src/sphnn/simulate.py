@@ -34,7 +34,7 @@ def _version() -> str:
 
 def simulate(
     sys,
-    x0: Float[Array, "n"] | Float[Array, "P n"],
+    x0: Float[Array, " n"] | Float[Array, "P n"],
     t1: float,
     dt: float,
     *,
@@ -262,8 +262,13 @@ class _Progress:
 
     def __enter__(self):
         if self.enabled:
-            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                       TimeRemainingColumn)
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeRemainingColumn,
+            )
 
             self._bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                                  MofNCompleteColumn(), TimeRemainingColumn(), transient=True)

@@ -1,0 +1,149 @@
+"""The ``sphnn`` command line: a thin Typer shell over the library.
+
+Errors a user can fix (unknown system, parameter, scheme; a file that exists)
+are printed in one line with exit code 2, never as a traceback.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Stochastic port-Hamiltonian systems and port-Hamiltonian neural networks.")
+console = Console(stderr=True)
+out = Console()
+
+
+def user_errors(fn):
+    """Turn the library's clear errors into one red line and exit code 2."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        from .simulate import SimulationError
+
+        try:
+            return fn(*args, **kwargs)
+        except (ValueError, KeyError, FileExistsError, FileNotFoundError,
+                SimulationError) as err:
+            message = err.args[0] if err.args else str(err)
+            console.print(f"[bold red]error:[/] {message}")
+            raise typer.Exit(2) from None
+
+    return wrapper
+
+
+def parse_value(text: str):
+    """``k=v`` values: int, float, bool, none, comma lists, else the text itself."""
+    low = text.strip().lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if low in ("none", "null"):
+        return None
+    if "," in text:
+        return [parse_value(part) for part in text.split(",")]
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return text
+
+
+def parse_settings(settings: list[str] | None) -> dict:
+    params = {}
+    for item in settings or []:
+        if "=" not in item:
+            raise ValueError(f"--set expects k=v, got {item!r}")
+        k, v = item.split("=", 1)
+        params[k.strip()] = parse_value(v)
+    return params
+
+
+@app.command()
+def systems():
+    """List the reference systems and their parameters."""
+    from . import systems as registry
+
+    table = Table(title="sphnn reference systems")
+    table.add_column("name", style="bold")
+    table.add_column("description")
+    table.add_column("parameters (defaults)")
+    for name, entry in registry.REGISTRY.items():
+        params = ", ".join(f"{k}={v!r}" for k, v in registry.parameters(name).items())
+        table.add_row(name, entry.summary, params)
+    out.print(table)
+
+
+@app.command()
+@user_errors
+def simulate(
+    system: str = typer.Argument(..., help="a name from `sphnn systems`"),
+    set_: list[str] = typer.Option(None, "--set", help="system parameter k=v (repeatable)"),
+    paths: int = typer.Option(100, "--paths", help="number of paths"),
+    t1: float = typer.Option(10.0, "--t1", help="final time"),
+    dt: float = typer.Option(0.01, "--dt", help="time step"),
+    scheme: str = typer.Option("euler_maruyama", "--scheme", help="integration scheme"),
+    seed: int = typer.Option(0, "--seed", help="seed of the jax.random key"),
+    save_every: int = typer.Option(1, "--save-every", help="keep every k-th state"),
+    x0: str = typer.Option(None, "--x0", help="initial state, comma separated"),
+    out_file: Path = typer.Option(..., "--out", help="output .npz file"),
+    force: bool = typer.Option(False, "--force", help="overwrite an existing output file"),
+    x64: bool = typer.Option(False, "--x64", help="simulate in float64"),
+):
+    """Simulate a reference system and save the paths (.npz + JSON meta)."""
+    import jax
+    import jax.numpy as jnp
+
+    from . import enable_x64
+    from . import simulate as run
+    from . import systems as registry
+    from .schemes import get_scheme
+
+    if x64:
+        enable_x64(True)
+    if out_file.exists() and not force:
+        raise FileExistsError(f"{out_file} exists; pass --force to overwrite it")
+    get_scheme(scheme)  # fail on an unknown scheme before building anything
+    params = parse_settings(set_)
+    sys = registry.get(system, **params)
+    start = (jnp.asarray(parse_value(x0), dtype=float).reshape(-1) if x0 is not None
+             else registry.initial_state(system, **params))
+    traj = run(sys, start, t1, dt, key=jax.random.key(seed), n_paths=paths, scheme=scheme,
+               save_every=save_every, progress=console.is_terminal, meta={"seed": seed})
+    traj.save(out_file, overwrite=force)
+    H = jax.vmap(jax.vmap(sys.hamiltonian))(traj.x)
+    out.print(f"wrote {out_file}: {traj.n_paths} paths × {traj.n_times} times × "
+              f"{traj.state_dim} states ({scheme}); E[H] {float(H[:, 0].mean()):.6g} → "
+              f"{float(H[:, -1].mean()):.6g}")
+
+
+@app.command()
+@user_errors
+def demo(
+    out_dir: Path = typer.Option(Path("sphnn-demo"), "--out", help="output folder"),
+    paths: int = typer.Option(1000, "--paths", help="number of Monte Carlo paths"),
+    force: bool = typer.Option(False, "--force", help="overwrite an existing output folder"),
+):
+    """Simulate the damped stochastic mass-spring, compare E[H] with its exact
+    value and write a phase portrait."""
+    from .demo import run_demo
+
+    result = run_demo(out_dir, n_paths=paths, force=force)
+    table = Table(title=f"damped stochastic mass-spring, {paths} paths (Euler–Maruyama)")
+    for col in ("t", "E[H] Monte Carlo", "± 1 s.e.", "E[H] exact", "|z|"):
+        table.add_column(col, justify="right")
+    for row in result["rows"]:
+        z = abs(row["mc"] - row["exact"]) / row["se"] if row["se"] > 0 else 0.0
+        table.add_row(f"{row['t']:.1f}", f"{row['mc']:.5f}", f"{row['se']:.5f}",
+                      f"{row['exact']:.5f}", f"{z:.2f}")
+    out.print(table)
+    out.print(f"figures: {result['figure']}, metrics: {result['metrics']}")
+
+
+def main():  # pragma: no cover
+    app()

@@ -1,0 +1,54 @@
+"""Matplotlib figures of trajectories and energies (Agg backend: files, no screen)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def phase_portrait(traj, path, *, n_show: int = 20, mean: bool = True, coords=(0, 1),
+                   labels=("q", "p"), title: str | None = None) -> Path:
+    """Phase portrait of up to ``n_show`` paths (and the mean path) in two coordinates."""
+    x = np.asarray(traj.x)
+    i, j = coords
+    fig, ax = plt.subplots(figsize=(5.2, 4.6), constrained_layout=True)
+    for k in range(min(n_show, x.shape[0])):
+        ax.plot(x[k, :, i], x[k, :, j], lw=0.6, alpha=0.5, color="tab:blue",
+                label="sample paths" if k == 0 else None)
+    if mean:
+        ax.plot(x[:, :, i].mean(0), x[:, :, j].mean(0), lw=2, color="k", label="mean path")
+    ax.plot(x[0, 0, i], x[0, 0, j], "o", color="tab:red", label="start")
+    ax.set_xlabel(labels[0])
+    ax.set_ylabel(labels[1])
+    ax.set_title(title or f"{traj.meta.get('system', 'system')}: phase portrait")
+    ax.legend(loc="best", fontsize=8)
+    return _save(fig, path)
+
+
+def energy_vs_time(t, series: dict, path, *, bands: dict | None = None,
+                   ylabel: str = "energy H", title: str = "energy vs time") -> Path:
+    """Curves ``series[label] = values(t)`` with optional ``bands[label] = (lo, hi)``."""
+    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+    for label, values in series.items():
+        (line,) = ax.plot(t, np.asarray(values), label=label)
+        if bands and label in bands:
+            lo, hi = bands[label]
+            ax.fill_between(t, np.asarray(lo), np.asarray(hi), color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("time t")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=8)
+    return _save(fig, path)
+
+
+def _save(fig, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
