@@ -19,11 +19,19 @@ def enable_x64(enabled: bool = True) -> None:
 
 from . import calculus, schemes, systems  # noqa: E402
 from .calculus import coisotropy_residual, generator, ito_correction  # noqa: E402
+from .energy import Ledger, PassivityReport, check_passivity, energy_ledger  # noqa: E402
+from .interconnect import (  # noqa: E402
+    Coupling, DiracStructure, ImplicitDiracError, compose, damper, feedback, gyrator, interconnect,
+    replicate,
+)
 from .simulate import SimulationError, simulate  # noqa: E402
 from .structure import PHS, canonical_J  # noqa: E402
 from .trajectory import Trajectory  # noqa: E402
 
 __all__ = [
+    "Ledger", "PassivityReport", "check_passivity", "energy_ledger",
+    "Coupling", "DiracStructure", "ImplicitDiracError", "compose", "damper", "feedback", "gyrator",
+    "interconnect", "replicate",
     "PHS", "SimulationError", "Trajectory", "calculus", "canonical_J", "coisotropy_residual",
     "enable_x64", "generator", "ito_correction", "schemes", "simulate", "systems",
 ]

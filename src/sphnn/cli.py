@@ -145,5 +145,28 @@ def demo(
     out.print(f"figures: {result['figure']}, metrics: {result['metrics']}")
 
 
+@app.command()
+@user_errors
+def reproduce(
+    name: str = typer.Argument(..., help="mass-spring, undamped, arm, duffing, passivity, agents"
+                               " or all"),
+    quick: bool = typer.Option(False, "--quick", help="the quick profile (all under 15 min)"),
+    out_dir: Path = typer.Option(Path("runs"), "--out", help="output folder"),
+    force: bool = typer.Option(False, "--force", help="replace existing experiment folders"),
+    seed: int = typer.Option(0, "--seed", help="seed of every jax.random key"),
+    set_: list[str] = typer.Option(None, "--set", help="override a setting k=v (repeatable)"),
+    x64: bool = typer.Option(True, "--x64/--x32", help="float64 (default) or float32"),
+):
+    """Reproduce the paper's experiments: figures, metrics, claims and reports."""
+    from . import enable_x64
+    from .experiments import reproduce as run
+
+    enable_x64(x64)
+    index = run(name, out_dir, quick=quick, force=force, seed=seed,
+                overrides=parse_settings(set_), progress=console.is_terminal,
+                log=lambda line: out.print(line))
+    out.print(f"index: {index}")
+
+
 def main():  # pragma: no cover
     app()

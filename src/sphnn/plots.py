@@ -52,3 +52,32 @@ def _save(fig, path) -> Path:
     fig.savefig(path, dpi=130)
     plt.close(fig)
     return path
+
+
+def paths_vs_time(t, paths, path, *, ylabel: str, title: str, labels=None,
+                  styles=None) -> Path:
+    """Several curves over time (``paths`` is ``(k, T)``)."""
+    fig, ax = plt.subplots(figsize=(6, 3.6), constrained_layout=True)
+    for k, y in enumerate(np.asarray(paths)):
+        label = labels[k] if labels else f"path {k + 1}"
+        ax.plot(t, y, lw=1, label=label, **((styles or {}).get(label, {})))
+    ax.set_xlabel("time t")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=8)
+    return _save(fig, path)
+
+
+def covariance_comparison(estimated, exact, path, *, title: str) -> Path:
+    """Side-by-side heat maps of an estimated and an exact covariance matrix."""
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.6), constrained_layout=True)
+    vmax = float(np.max(np.abs(exact)))
+    for ax, mat, name in zip(axes, (estimated, exact, estimated - exact),
+                             ("Monte Carlo", "exact", "difference"), strict=True):
+        im = ax.imshow(mat, cmap="RdBu_r", vmin=-vmax, vmax=vmax)
+        ax.set_title(name)
+        ax.set_xlabel("state index")
+        ax.set_ylabel("state index")
+    fig.colorbar(im, ax=axes, shrink=0.8, label="covariance")
+    fig.suptitle(title)
+    return _save(fig, path)

@@ -176,6 +176,7 @@ def simulate(
         "key": np.asarray(jax.random.key_data(key)).tolist(),
         "truncate_increments": truncate,
         "sphnn_version": _version(),
+        "parts": {k: list(v) for k, v in getattr(sys, "parts", ())},
         **(meta or {}),
     }
     return Trajectory(t=ts, x=xs, u=u, y=y, dW=dW, balance=balance, meta=info)

@@ -132,6 +132,7 @@ class PHS(eqx.Module):
     base_noise_dim: int = eqx.field(static=True)
     name: str = eqx.field(static=True)
     params: tuple = eqx.field(static=True)
+    parts: tuple = eqx.field(static=True)  # ((name, (start, stop)), ...) of an interconnection
 
     def __init__(
         self,
@@ -150,6 +151,7 @@ class PHS(eqx.Module):
         state_dim: int | None = None,
         name: str = "custom",
         params: dict | None = None,
+        parts: tuple = (),
         validate: bool = True,
         probe: Array | None = None,
     ):
@@ -173,6 +175,7 @@ class PHS(eqx.Module):
         self.extra_drift = extra_drift
         self.name = name
         self.params = tuple(sorted((params or {}).items()))
+        self.parts = tuple((str(k), (int(a), int(b))) for k, (a, b) in dict(parts).items())
 
         if _is_constant(self.J):
             shape = operator_shape(self.J)
@@ -190,10 +193,8 @@ class PHS(eqx.Module):
         self.state_dim = n
         x = _probe_state(n) if probe is None else jnp.asarray(probe, dtype=float)
 
-        G0 = _evaluate(self.G, x)
-        self.input_dim = 0 if G0 is None else operator_shape(G0)[1]
-        S0 = _evaluate(self.noise, x)
-        self.base_noise_dim = 0 if S0 is None else operator_shape(S0)[1]
+        self.input_dim = _columns("G", _evaluate(self.G, x), n)
+        self.base_noise_dim = _columns("noise", _evaluate(self.noise, x), n)
 
         M = self.noise_dim
         if correlation is None:
@@ -359,7 +360,7 @@ class PHS(eqx.Module):
             convention=self.convention, structure_noise=self.structure_noise,
             control_noise=self.control_noise, correlation=self.correlation,
             control=self.control, extra_drift=self.extra_drift, state_dim=self.state_dim,
-            name=self.name, params=dict(self.params), validate=False,
+            name=self.name, params=dict(self.params), parts=self.parts, validate=False,
         )
         fields.update(changes)
         return PHS(**fields)
@@ -424,6 +425,16 @@ class PHS(eqx.Module):
 def _probe_state(n: int) -> Array:
     # A fixed, generic state: zeros would make ∇H vanish for most systems.
     return 0.3 * jnp.asarray(np.random.default_rng(0).standard_normal(n))
+
+
+def _columns(field, M, n) -> int:
+    # A vector (n,) for G or Σ is a common slip; name it instead of an IndexError.
+    if M is None:
+        return 0
+    shape = operator_shape(M)
+    if len(shape) != 2:
+        raise ValueError(f"{field} must be an ({n}, m) matrix (state_dim rows), got shape {shape}")
+    return int(shape[1])
 
 
 def _is_traced(x, tree) -> bool:

@@ -1,10 +1,13 @@
 """Numerical schemes for SPHS, one module per family (SPEC §2)."""
 
 from .base import AbstractScheme
+from .collocation import Gauss, Gauss1, Gauss2, Gauss3, Midpoint
+from .discrete_gradient import DiscreteGradient
 from .explicit import EulerMaruyama, Heun, Milstein
 
 SCHEMES: dict[str, type[AbstractScheme]] = {
-    cls.name: cls for cls in (EulerMaruyama, Heun, Milstein)
+    cls.name: cls
+    for cls in (EulerMaruyama, Heun, Milstein, Midpoint, Gauss1, Gauss2, Gauss3, DiscreteGradient)
 }
 
 
@@ -17,4 +20,5 @@ def get_scheme(scheme: str | AbstractScheme) -> AbstractScheme:
     return SCHEMES[scheme]()
 
 
-__all__ = ["AbstractScheme", "EulerMaruyama", "Heun", "Milstein", "SCHEMES", "get_scheme"]
+__all__ = ["AbstractScheme", "DiscreteGradient", "EulerMaruyama", "Gauss", "Gauss1", "Gauss2",
+           "Gauss3", "Heun", "Midpoint", "Milstein", "SCHEMES", "get_scheme"]

@@ -17,12 +17,12 @@ def duffing(alpha: float = -1.0, beta: float = 1.0, delta: float = 0.3, gamma: f
         H = p²/2 + α q²/2 + β q⁴/4,   R = diag(0, δ),   G = [0; 1],   Σ = [0; σ]
 
     with the default input ``u = γ sin(ω t)`` (``forcing`` replaces it).
-    ``chaotic=True`` is the chaotic variant α = −1, β = 1, δ = 0.1, γ = 0.39
-    with forcing ``γ cos(1.4 t)``.
+    ``chaotic=True`` is the chaotic variant α = −1, β = 1, δ = 0.1, γ = 0.39,
+    ω = 1.4 with forcing ``γ cos(ω t)``.
     """
-    if chaotic:
-        alpha, beta, delta, gamma = -1.0, 1.0, 0.1, 0.39
-        forcing = forcing or f"{gamma}*cos(1.4*t)"
+    if chaotic:  # ω = 1.4 recorded in the parameters, so that meta describes the forcing used
+        alpha, beta, delta, gamma, omega = -1.0, 1.0, 0.1, 0.39, 1.4
+        forcing = forcing or f"{gamma}*cos({omega}*t)"
     if delta < 0:
         raise ValueError(f"duffing needs delta ≥ 0 (damping), got {delta}")
     H = lambda x: x[1] ** 2 / 2 + alpha * x[0] ** 2 / 2 + beta * x[0] ** 4 / 4

@@ -1,0 +1,578 @@
+"""Simulation throughput (issue 2, SPEC §2): ``sphnn.simulate`` against a
+hand-written ``lax.scan`` loop, Diffrax and torchsde.
+
+Part 1, a 2-D system with a neural Hamiltonian::
+
+    dx = (J − R) ∇H(x) dt + σ dW,   H = MLP(x) (2 → 64 → 64 → 1, tanh),
+    J = [[0, 1], [−1, 0]],  R = diag(0, 0.1),  σ = 0.1 I₂ (additive, diagonal),
+
+Euler–Maruyama, 4096 paths × 1000 steps, dt = 0.01, float32 everywhere, only
+the final state kept. Rows:
+
+* ``sphnn``: ``sphnn.simulate(..., save_every=1000, keep_increments=False)``
+  (the pure loop), plus ``keep_increments=True`` and the defaults
+  (``save_every=1``: every state and increment kept);
+* ``scan``: a hand-written ``jax.jit`` + ``lax.scan`` loop drawing the same
+  increments as sphnn (``normal(fold_in(key, k))``), so its final states equal
+  sphnn's to rounding (checked); ``scan_save_all`` also stacks every state;
+* ``diffrax_*``: ``diffrax.diffeqsolve`` with ``Euler()``, ``ConstantStepSize``,
+  ``SaveAt(t1=True)``, ``ForwardMode`` (forward-only), noise as
+  ``ControlTerm`` with a ``lineax.DiagonalLinearOperator``; ``vmap`` over paths
+  (``diffrax_vmap_*``, one Brownian path per path) or one solve of the stacked
+  ``(2P,)`` state (``diffrax_batched_*``); Brownian motion
+  ``UnsafeBrownianPath`` or ``VirtualBrownianTree(tol=dt/10)``;
+* ``torchsde*`` / ``torch_loop``: ``benchmarks/peers/torchsde_simulate.py``,
+  run by ``benchmarks/.peers-venv/bin/python`` in a subprocess with the same
+  weights (exported to ``.npz``), ``torch.set_num_threads`` = JAX's cores.
+
+Part 2, ``agents_ring(N)`` for N = 10², 10³, 10⁴ (256 paths × 1000 steps,
+``save_every=1000``, ``keep_increments=False``), with a hand-written
+vectorised ``lax.scan`` of the same SDE as reference.
+
+Every implementation runs once untimed (compile; its first-call time minus its
+best time is reported as compile time), then ``--rounds`` times, interleaved
+(round-robin, rotated order) so that all see the same machine load; the best
+round is reported. Results go to ``benchmarks/results/simulate.json`` and the
+section "## Simulation throughput" of ``docs/benchmarks.md``.
+
+    .venv/bin/python benchmarks/bench_simulate.py            # full run
+    .venv/bin/python benchmarks/bench_simulate.py --quick    # smoke test
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+from jax import lax
+
+import sphnn
+from sphnn.systems import agents_ring, agents_ring_initial
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+PEERS_PYTHON = HERE / ".peers-venv" / "bin" / "python"
+PEER_SCRIPT = HERE / "peers" / "torchsde_simulate.py"
+DOC = ROOT / "docs" / "benchmarks.md"
+DOC_INTRO = "Measured performance of sphnn against hand-written loops and peer libraries.\n"
+SECTION = "## Simulation throughput"
+
+SIGMA = 0.1
+R_DIAG = (0.0, 0.1)
+X0 = (1.0, 0.0)
+
+
+# ------------------------------------------------------------------ helpers
+def sync(tree):
+    return jax.block_until_ready(tree)
+
+
+class Timer:
+    """Wall and process-CPU time of one call (the result synchronised)."""
+
+    def __init__(self, fn):
+        self.fn = fn
+        self.walls: list[float] = []
+        self.cpus: list[float] = []
+        self.first: float | None = None
+        self.result = None
+
+    def warmup(self):
+        t = time.perf_counter()
+        self.result = sync(self.fn())
+        self.first = time.perf_counter() - t
+
+    def __call__(self):
+        c, t = time.process_time(), time.perf_counter()
+        self.result = sync(self.fn())
+        self.walls.append(time.perf_counter() - t)
+        self.cpus.append(time.process_time() - c)
+
+    def summary(self, work: float) -> dict:
+        best = min(self.walls)
+        return {
+            "best_s": best,
+            "median_s": float(np.median(self.walls)),
+            "times_s": self.walls,
+            "cpu_s": self.cpus,
+            "first_call_s": self.first,
+            "compile_s": max(0.0, self.first - best),
+            "path_steps_per_s": work / best,
+        }
+
+
+def machine_info() -> dict:
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "jax_backend": jax.default_backend(),
+        "jax_devices": [str(d) for d in jax.devices()],
+        "diffrax": diffrax.__version__,
+        "equinox": eqx.__version__,
+        "sphnn": sphnn.__version__,
+        "dtype": "float32",
+        "loadavg_start": list(os.getloadavg()),
+    }
+
+
+# --------------------------------------------------------- 2-D MLP system
+def make_mlp(seed: int = 0):
+    return eqx.nn.MLP(2, "scalar", 64, 2, activation=jnp.tanh, key=jax.random.key(seed))
+
+
+def mlp_system(mlp):
+    return sphnn.PHS(mlp, sphnn.canonical_J(1), R=jnp.diag(jnp.asarray(R_DIAG)),
+                     noise=SIGMA * jnp.eye(2), name="mlp_2d", params={"sigma": SIGMA})
+
+
+def export_weights(mlp, path: Path, JR, probe) -> None:
+    arrays = {}
+    for i, lin in enumerate(mlp.layers):
+        arrays[f"w{i}"] = np.asarray(lin.weight, np.float32)
+        arrays[f"b{i}"] = np.asarray(lin.bias, np.float32).reshape(-1)
+    np.savez(path, **arrays, JR=np.asarray(JR, np.float32),
+             sigma=np.full(2, SIGMA, np.float32), x0=np.asarray(X0, np.float32),
+             probe=np.asarray(probe, np.float32))
+
+
+def sphnn_runner(sys_, x0, P, n, dt, key, save_every, keep):
+    def run():
+        tr = sphnn.simulate(sys_, x0, t1=n * dt, dt=dt, key=key, n_paths=P,
+                            save_every=save_every, keep_increments=keep, progress=False)
+        return tr.x[:, -1], tr.dW
+
+    return run
+
+
+def scan_runner(mlp, JRt, x0s, n, dt, key, save_all):
+    @eqx.filter_jit
+    def run(mlp, x0s, key):
+        grad_H = jax.vmap(jax.grad(mlp))
+        sq = jnp.sqrt(jnp.asarray(dt, x0s.dtype))
+
+        def step(x, k):
+            dW = sq * jax.random.normal(jax.random.fold_in(key, k), x.shape, x.dtype)
+            x = x + (grad_H(x) @ JRt) * dt + SIGMA * dW
+            return x, (x if save_all else None)
+
+        x, xs = lax.scan(step, x0s, jnp.arange(n))
+        return x, xs
+
+    return lambda: run(mlp, x0s, key)
+
+
+def diffrax_runner(mlp, JRt, x0s, n, dt, key, batched, brownian):
+    P = x0s.shape[0]
+    t1 = n * dt
+
+    def bm_for(shape, k):
+        if brownian == "vbt":
+            return diffrax.VirtualBrownianTree(0.0, t1, tol=dt / 10, shape=shape, key=k)
+        return diffrax.UnsafeBrownianPath(shape=shape, key=k)
+
+    def diffusion(t, y, args):
+        return lx.DiagonalLinearOperator(jnp.full_like(y, SIGMA))
+
+    def solve(mlp, y0, k, drift):
+        terms = diffrax.MultiTerm(diffrax.ODETerm(drift),
+                                  diffrax.ControlTerm(diffusion, bm_for(y0.shape, k)))
+        sol = diffrax.diffeqsolve(
+            terms, diffrax.Euler(), 0.0, t1, dt, y0, args=mlp,
+            saveat=diffrax.SaveAt(t1=True), stepsize_controller=diffrax.ConstantStepSize(),
+            adjoint=diffrax.ForwardMode(), max_steps=n,
+        )
+        return sol.ys[0], sol.stats["num_steps"]
+
+    if batched:
+        def drift(t, y, mlp):
+            return (jax.vmap(jax.grad(mlp))(y.reshape(P, 2)) @ JRt).reshape(-1)
+
+        @eqx.filter_jit
+        def run(mlp, x0s, key):
+            y, steps = solve(mlp, x0s.reshape(-1), key, drift)
+            return y.reshape(P, 2), steps
+    else:
+        def drift(t, y, mlp):
+            return jax.grad(mlp)(y) @ JRt
+
+        @eqx.filter_jit
+        def run(mlp, x0s, key):
+            keys = jax.random.split(key, P)
+            return jax.vmap(lambda y0, k: solve(mlp, y0, k, drift))(x0s, keys)
+
+    return lambda: run(mlp, x0s, key)
+
+
+def run_torch(weights: Path, P, n, dt, threads, timeout) -> dict:
+    if not PEERS_PYTHON.exists():
+        return {"status": "not run (peers venv missing)"}
+    cmd = [str(PEERS_PYTHON), str(PEER_SCRIPT), "--weights", str(weights), "--paths", str(P),
+           "--steps", str(n), "--dt", str(dt), "--repeats", "1", "--threads", str(threads)]
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+    except subprocess.TimeoutExpired:
+        return {"status": f"not run (timed out after {timeout} s)"}
+    if proc.returncode != 0:
+        tail = proc.stderr.strip().splitlines()[-1:] or ["?"]
+        return {"status": f"failed: {tail[0]}"}
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out["status"] = "ok"
+    return out
+
+
+def bench_mlp(args, info) -> dict:
+    P, n, dt = args.paths, args.steps, args.dt
+    work = float(P * n)
+    mlp = make_mlp(args.seed)
+    sys_ = mlp_system(mlp)
+    J, R = sphnn.canonical_J(1), jnp.diag(jnp.asarray(R_DIAG))
+    JRt = (J - R).T
+    x0 = jnp.asarray(X0)
+    x0s = jnp.broadcast_to(x0, (P, 2))
+    key = jax.random.key(args.seed + 1)
+    probe = np.random.default_rng(2).standard_normal((5, 2)).astype(np.float32)
+
+    impls = {
+        "sphnn": sphnn_runner(sys_, x0, P, n, dt, key, n, False),
+        "sphnn_keep_increments": sphnn_runner(sys_, x0, P, n, dt, key, n, True),
+        "sphnn_save_all": sphnn_runner(sys_, x0, P, n, dt, key, 1, True),
+        "scan": scan_runner(mlp, JRt, x0s, n, dt, key, False),
+        "scan_save_all": scan_runner(mlp, JRt, x0s, n, dt, key, True),
+        "diffrax_vmap_unsafe": diffrax_runner(mlp, JRt, x0s, n, dt, key, False, "unsafe"),
+        "diffrax_vmap_vbt": diffrax_runner(mlp, JRt, x0s, n, dt, key, False, "vbt"),
+        "diffrax_batched_unsafe": diffrax_runner(mlp, JRt, x0s, n, dt, key, True, "unsafe"),
+        "diffrax_batched_vbt": diffrax_runner(mlp, JRt, x0s, n, dt, key, True, "vbt"),
+    }
+    if args.only:
+        impls = {k: v for k, v in impls.items() if k in args.only or k == "scan"}
+    timers = {k: Timer(v) for k, v in impls.items()}
+    for name, tm in timers.items():
+        tm.warmup()
+        print(f"  warm-up {name}: {tm.first:.2f} s", file=sys.stderr, flush=True)
+
+    torch_rounds, weights = [], None
+    use_torch = not args.no_torch
+    tmp = tempfile.TemporaryDirectory()
+    if use_torch:
+        weights = Path(tmp.name) / "mlp_weights.npz"
+        export_weights(mlp, weights, J - R, probe)
+    names = list(timers)
+    for r in range(args.rounds):
+        order = names[r % len(names):] + names[: r % len(names)]
+        for name in order:
+            timers[name]()
+        if use_torch:
+            res = run_torch(weights, P, n, dt, args.threads, args.torch_timeout)
+            torch_rounds.append(res)
+            if res["status"] != "ok":
+                use_torch = False
+        best = {k: min(t.walls) for k, t in timers.items()}
+        print(f"  round {r + 1}/{args.rounds}: "
+              + ", ".join(f"{k} {v:.2f}s" for k, v in best.items()), file=sys.stderr, flush=True)
+    tmp.cleanup()
+
+    rows = {k: t.summary(work) for k, t in timers.items()}
+    # correctness: final states (sphnn and scan use the same increments)
+    finals = {}
+    for k, t in timers.items():
+        xT = t.result[0]
+        xT = xT.reshape(P, 2) if xT.ndim != 2 else xT
+        finals[k] = np.asarray(xT)
+        rows[k]["final_mean"] = finals[k].mean(0).tolist()
+        rows[k]["final_std"] = finals[k].std(0).tolist()
+        if k.startswith("diffrax"):
+            rows[k]["num_steps"] = int(np.max(np.asarray(t.result[1])))
+    if "sphnn" in finals:
+        rows["sphnn"]["max_abs_diff_vs_scan"] = float(np.max(np.abs(finals["sphnn"]
+                                                                    - finals["scan"])))
+
+    torch_info = {"status": "not run (--no-torch)"} if args.no_torch else (
+        torch_rounds[-1] if torch_rounds else {"status": "not run"})
+    if torch_rounds and torch_rounds[0]["status"] == "ok":
+        ok = [r for r in torch_rounds if r["status"] == "ok"]
+        drift_jax = np.asarray(jax.vmap(lambda x: sys_.drift(0.0, x))(jnp.asarray(probe)))
+        torch_info = {
+            "status": "ok", "torch_version": ok[0]["torch_version"],
+            "torchsde_version": ok[0]["torchsde_version"], "threads": ok[0]["threads"],
+            "drift_max_abs_diff_vs_jax": float(np.max(np.abs(np.asarray(ok[0]["drift_probe"])
+                                                             - drift_jax))),
+        }
+        for name in ok[0]["variants"]:
+            walls = [w for r in ok for w in r["variants"][name]["times"]]
+            v = ok[-1]["variants"][name]
+            best = min(walls)
+            rows[name] = {
+                "best_s": best, "median_s": float(np.median(walls)), "times_s": walls,
+                "first_call_s": None, "compile_s": 0.0,
+                "warmup_s_20_steps": ok[0]["variants"][name]["warmup_s"],
+                "path_steps_per_s": P * v["steps"] / best, "num_steps": v["steps"],
+                "final_mean": v["final_mean"], "final_std": v["final_std"],
+            }
+    scan = rows["scan"]["path_steps_per_s"]
+    ratios = {f"{k}/scan": r["path_steps_per_s"] / scan for k, r in rows.items() if k != "scan"}
+    if "sphnn_save_all" in rows and "scan_save_all" in rows:
+        ratios["sphnn_save_all/scan_save_all"] = (rows["sphnn_save_all"]["path_steps_per_s"]
+                                                  / rows["scan_save_all"]["path_steps_per_s"])
+    for peer in ("torchsde", "torchsde_plainbm", "torchsde_manualgrad", "torch_loop"):
+        if peer in rows and "sphnn" in rows:
+            ratios[f"sphnn/{peer}"] = (rows["sphnn"]["path_steps_per_s"]
+                                       / rows[peer]["path_steps_per_s"])
+    return {
+        "config": {"paths": P, "steps": n, "dt": dt, "rounds": args.rounds, "sigma": SIGMA,
+                   "R": list(R_DIAG), "x0": list(X0), "mlp": "2-64-64-1 tanh",
+                   "dtype": "float32", "scheme": "euler_maruyama (Itô)"},
+        "rows": rows, "ratios": ratios, "torch": torch_info,
+    }
+
+
+# ---------------------------------------------------------------- agents ring
+def ring_scan_runner(N, P, n, dt, key, alpha=1.0, beta=0.5, sigma=0.1):
+    """The agents-ring SDE written directly on ``(P, N)`` arrays."""
+    x0 = jnp.broadcast_to(agents_ring_initial(N), (P, 2 * N))
+
+    @eqx.filter_jit
+    def run(x, key):
+        sq = jnp.sqrt(jnp.asarray(dt, x.dtype))
+
+        def step(x, k):
+            Q, p = x[:, :N], x[:, N:]
+            dW = sq * jax.random.normal(jax.random.fold_in(key, k), (P, N), x.dtype)
+            p_next, p_prev = jnp.roll(p, -1, 1), jnp.roll(p, 1, 1)
+            dQ = (p_next - p) * dt
+            dp = (alpha**2 * (Q - jnp.roll(Q, 1, 1)) + beta * (p_next - 2 * p + p_prev)) * dt
+            return jnp.concatenate([Q + dQ, p + dp + sigma * dW], 1), None
+
+        return lax.scan(step, x, jnp.arange(n))[0]
+
+    return lambda: run(x0, key)
+
+
+def bench_ring(args) -> dict:
+    P, n, dt = args.ring_paths, args.ring_steps, args.dt
+    key = jax.random.key(args.seed + 2)
+    timers = {}
+    for N in args.ring_sizes:
+        s, x0 = agents_ring(N), agents_ring_initial(N)
+
+        def run(s=s, x0=x0):
+            tr = sphnn.simulate(s, x0, t1=n * dt, dt=dt, key=key, n_paths=P, save_every=n,
+                                keep_increments=False, progress=False)
+            return tr.x[:, -1]
+
+        timers[("sphnn", N)] = Timer(run)
+        if not args.no_ring_reference:
+            timers[("scan", N)] = Timer(ring_scan_runner(N, P, n, dt, key))
+    for k, tm in timers.items():
+        tm.warmup()
+        print(f"  warm-up ring {k}: {tm.first:.2f} s", file=sys.stderr, flush=True)
+    names = list(timers)
+    for r in range(args.ring_rounds):
+        for k in names[r % len(names):] + names[: r % len(names)]:
+            timers[k]()
+        print(f"  ring round {r + 1}/{args.ring_rounds}: "
+              + ", ".join(f"{k[0]}@{k[1]} {min(t.walls):.2f}s" for k, t in timers.items()),
+              file=sys.stderr, flush=True)
+    rows = []
+    for (impl, N), tm in timers.items():
+        row = {"impl": impl, "N": N, "state_dim": 2 * N, **tm.summary(float(P * n))}
+        row["us_per_path_step"] = 1e6 * row["best_s"] / (P * n)
+        row["ns_per_path_step_per_agent"] = 1e3 * row["us_per_path_step"] / N
+        rows.append(row)
+    growth = {}
+    for impl in ("sphnn", "scan"):
+        rs = [r for r in rows if r["impl"] == impl]
+        for a, b in zip(rs[:-1], rs[1:], strict=True):
+            growth[f"{impl} t({b['N']})/t({a['N']})"] = b["best_s"] / a["best_s"]
+        if rs:
+            growth[f"{impl} max per-agent cost ratio vs N={rs[0]['N']}"] = max(
+                r["ns_per_path_step_per_agent"] / rs[0]["ns_per_path_step_per_agent"] for r in rs)
+    sph = {r["N"]: r for r in rows if r["impl"] == "sphnn"}
+    ref = {r["N"]: r for r in rows if r["impl"] == "scan"}
+    for N in sph:
+        if N in ref:
+            growth[f"sphnn/scan throughput at N={N}"] = ref[N]["best_s"] / sph[N]["best_s"]
+    return {"config": {"paths": P, "steps": n, "dt": dt, "save_every": n,
+                       "keep_increments": False, "rounds": args.ring_rounds,
+                       "dtype": "float32", "params": "alpha=1, beta=0.5, sigma=0.1"},
+            "rows": rows, "growth": growth}
+
+
+# -------------------------------------------------------------------- report
+def fmt_rate(x):
+    return f"{x / 1e6:.2f} M"
+
+
+def markdown(res: dict) -> str:
+    m = res["machine"]
+    lines = [SECTION, "",
+             "Written by `benchmarks/bench_simulate.py` (raw numbers: "
+             "`benchmarks/results/simulate.json`).", ""]
+    lines += [f"Machine: {m['cpu']}, {m['cores']} cores (shared with other jobs: load "
+              f"average {m['loadavg_start'][0]:.1f} at start, {m['loadavg_end'][0]:.1f} at end), "
+              f"JAX {m['jax']} on {m['jax_backend']}, Diffrax {m['diffrax']}"
+              + (f", PyTorch {res['mlp']['torch'].get('torch_version')} / torchsde "
+                 f"{res['mlp']['torch'].get('torchsde_version')} with "
+                 f"{res['mlp']['torch'].get('threads')} threads"
+                 if res.get("mlp", {}).get("torch", {}).get("status") == "ok" else "")
+              + ". float32 everywhere. Best of the interleaved rounds; compile time = first "
+              "call − best call.", ""]
+    if "mlp" in res:
+        c, rows, ratios = res["mlp"]["config"], res["mlp"]["rows"], res["mlp"]["ratios"]
+        lines += [f"### Euler–Maruyama, 2-D system with H = MLP (2-64-64-1, tanh)", "",
+                  f"{c['paths']} paths × {c['steps']} steps, dt = {c['dt']}, "
+                  f"J canonical, R = diag{tuple(c['R'])}, σ = {c['sigma']} I₂ "
+                  f"(additive, diagonal noise); final state only unless noted; "
+                  f"{c['rounds']} rounds.", "",
+                  "| implementation | best time (s) | path-steps/s | vs scan | compile (s) |",
+                  "|---|---:|---:|---:|---:|"]
+        label = {
+            "sphnn": "`sphnn.simulate` (save_every=1000, keep_increments=False)",
+            "sphnn_keep_increments": "`sphnn.simulate` (save_every=1000, keep_increments=True)",
+            "sphnn_save_all": "`sphnn.simulate` defaults (every state and ΔW kept)",
+            "scan": "hand-written `lax.scan`",
+            "scan_save_all": "hand-written `lax.scan`, every state kept",
+            "diffrax_vmap_unsafe": "Diffrax, vmap over paths, UnsafeBrownianPath",
+            "diffrax_vmap_vbt": "Diffrax, vmap over paths, VirtualBrownianTree",
+            "diffrax_batched_unsafe": "Diffrax, one (2P,) solve, UnsafeBrownianPath",
+            "diffrax_batched_vbt": "Diffrax, one (2P,) solve, VirtualBrownianTree",
+            "torchsde": "torchsde euler, autograd ∇H, BrownianInterval",
+            "torchsde_plainbm": "torchsde euler, autograd ∇H, plain randn BM",
+            "torchsde_manualgrad": "torchsde euler, hand-written ∇H, plain randn BM",
+            "torch_loop": "PyTorch hand-written loop (no torchsde), hand-written ∇H",
+        }
+        for k, r in rows.items():
+            vs = 1.0 if k == "scan" else ratios.get(f"{k}/scan", float("nan"))
+            comp = "–" if k.startswith("torch") else f"{r['compile_s']:.2f}"
+            lines.append(f"| {label.get(k, k)} | {r['best_s']:.3f} | "
+                         f"{fmt_rate(r['path_steps_per_s'])} | {vs:.2f}× | {comp} |")
+        if res["mlp"]["torch"].get("status") != "ok":
+            lines.append(f"| torchsde | – | – | – | {res['mlp']['torch']['status']} |")
+        lines += ["", "Ratios (path-steps per second):", ""]
+        for k in ("sphnn/scan", "sphnn_keep_increments/scan", "sphnn_save_all/scan_save_all",
+                  "sphnn/torchsde", "sphnn/torchsde_manualgrad", "sphnn/torch_loop",
+                  "diffrax_vmap_unsafe/scan", "diffrax_batched_unsafe/scan",
+                  "diffrax_vmap_vbt/scan", "diffrax_batched_vbt/scan"):
+            if k in ratios:
+                lines.append(f"- {k}: {ratios[k]:.2f}×")
+        t = res["mlp"]["torch"]
+        extra = []
+        if "max_abs_diff_vs_scan" in rows.get("sphnn", {}):
+            extra.append("sphnn and the scan draw the same increments; their final states "
+                         f"differ by at most {rows['sphnn']['max_abs_diff_vs_scan']:.1e}")
+        if t.get("status") == "ok":
+            extra.append("the PyTorch network's drift matches JAX's to "
+                         f"{t['drift_max_abs_diff_vs_jax']:.1e}")
+        if extra:
+            lines += ["", "Checks: " + "; ".join(extra) + "."]
+    if "ring" in res:
+        c, rows = res["ring"]["config"], res["ring"]["rows"]
+        lines += ["", "### agents_ring(N), Euler–Maruyama", "",
+                  f"{c['paths']} paths × {c['steps']} steps, dt = {c['dt']}, save_every="
+                  f"{c['save_every']}, keep_increments=False; {c['rounds']} rounds. "
+                  "Reference: the same SDE hand-written on (P, N) arrays with `jnp.roll`.", "",
+                  "| N | implementation | best time (s) | µs / path-step | "
+                  "ns / path-step / agent | compile (s) |", "|---:|---|---:|---:|---:|---:|"]
+        for r in sorted(rows, key=lambda r: (r["N"], r["impl"] != "sphnn")):
+            impl = "`sphnn.simulate`" if r["impl"] == "sphnn" else "hand-written scan"
+            lines.append(f"| {r['N']} | {impl} | {r['best_s']:.2f} | "
+                         f"{r['us_per_path_step']:.2f} | {r['ns_per_path_step_per_agent']:.2f} | "
+                         f"{r['compile_s']:.2f} |")
+        lines += ["", "Growth:", ""]
+        lines += [f"- {k}: {v:.2f}" for k, v in res["ring"]["growth"].items()]
+    if res.get("notes"):
+        lines += ["", *res["notes"]]
+    return "\n".join(lines) + "\n"
+
+
+def write_doc(section: str) -> None:
+    text = DOC.read_text() if DOC.exists() else "# Benchmarks\n\n" + DOC_INTRO
+    lines = text.splitlines(keepends=True)
+    start = next((i for i, ln in enumerate(lines) if ln.strip() == SECTION), None)
+    if start is None:
+        new = text.rstrip("\n") + "\n\n" + section
+    else:
+        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")),
+                   len(lines))
+        tail = "".join(lines[end:])
+        new = "".join(lines[:start]) + section + ("\n" + tail if tail else "")
+    DOC.parent.mkdir(parents=True, exist_ok=True)
+    DOC.write_text(new)
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description="sphnn simulation throughput (issue 2)")
+    p.add_argument("--paths", type=int, default=4096)
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--dt", type=float, default=0.01)
+    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--ring-sizes", type=int, nargs="+", default=[100, 1000, 10000])
+    p.add_argument("--ring-paths", type=int, default=256)
+    p.add_argument("--ring-steps", type=int, default=1000)
+    p.add_argument("--ring-rounds", type=int, default=3)
+    p.add_argument("--no-ring-reference", action="store_true",
+                   help="skip the hand-written agents-ring scan")
+    p.add_argument("--skip-mlp", action="store_true")
+    p.add_argument("--skip-ring", action="store_true")
+    p.add_argument("--no-torch", action="store_true")
+    p.add_argument("--only", nargs="*", help="MLP rows to run (scan always runs)")
+    p.add_argument("--threads", type=int, default=os.cpu_count() or 1,
+                   help="torch threads (JAX uses every core; default: the core count)")
+    p.add_argument("--torch-timeout", type=float, default=1800)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quick", action="store_true",
+                   help="small sizes, no files written unless --out is given")
+    p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--no-docs", action="store_true")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.paths, args.steps, args.rounds = 256, 100, 2
+        args.ring_sizes, args.ring_steps, args.ring_rounds = [100, 1000], 100, 2
+        args.ring_paths = 32
+    write_files = not args.quick or args.out is not None
+    out = args.out or HERE / "results" / "simulate.json"
+
+    res = {"machine": machine_info(), "notes": []}
+    if not args.skip_mlp:
+        print("MLP system:", file=sys.stderr)
+        res["mlp"] = bench_mlp(args, res["machine"])
+    if not args.skip_ring:
+        print("agents_ring:", file=sys.stderr)
+        res["ring"] = bench_ring(args)
+    res["machine"]["loadavg_end"] = list(os.getloadavg())
+    md = markdown(res)
+    print(md)
+    if write_files:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(res, indent=1) + "\n")
+        if not args.no_docs:
+            write_doc(md)
+    return res
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,68 @@
+"""What an experiment receives and returns.
+
+An experiment is a function ``run(ctx) -> Result``: it gets its output folder,
+profile, seed and overrides, and returns its configuration, metrics, the
+paper's claims beside the measured numbers, and the figures it wrote.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax
+
+
+@dataclass(frozen=True)
+class Context:
+    name: str
+    out: Path  # OUT/NAME
+    profile: str  # "quick" or "full"
+    seed: int = 0
+    overrides: dict = field(default_factory=dict)
+    progress: bool = False
+
+    @property
+    def figures(self) -> Path:
+        path = self.out / "figures"
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+
+    @property
+    def quick(self) -> bool:
+        return self.profile == "quick"
+
+    def key(self, index: int = 0):
+        return jax.random.fold_in(jax.random.key(self.seed), index)
+
+    def setting(self, name: str, quick, full):
+        """A profile-dependent setting that ``overrides`` may replace."""
+        if name in self.overrides:
+            value = self.overrides[name]
+            return type(quick)(value) if isinstance(quick, int | float) and not isinstance(
+                quick, bool) else value
+        return quick if self.quick else full
+
+
+@dataclass
+class Claim:
+    """The paper's claim, what we measured, and whether it held."""
+
+    claim: str
+    paper: str
+    measured: str
+    holds: bool | None  # None: not decidable from this run
+    note: str = ""
+
+    def __post_init__(self):
+        if self.holds is not None:
+            self.holds = bool(self.holds)  # numpy booleans are not JSON
+
+
+@dataclass
+class Result:
+    config: dict
+    metrics: dict
+    claims: list[Claim]
+    figures: list[str]  # paths relative to the experiment folder
+    summary: str = ""

@@ -1,0 +1,27 @@
+"""Port-Hamiltonian neural networks (SPEC §5): data, models, the paper's losses,
+training and evaluation.
+
+    data     = sphnn.nn.generate(sys, n_traj=25, t1=30, dt=0.1, key=key)
+    train, val, test = data.split((0.8, 0.1, 0.1))
+    model    = sphnn.nn.PHNN(2, t_scale=data.horizon)
+    result   = sphnn.nn.fit(model, train, sphnn.nn.qp_loss, val_data=val, steps=2000)
+    metrics  = sphnn.nn.evaluate(result.model, test, sys)
+    result.model.as_system()       # a sphnn.PHS: simulate, ledger, passivity apply
+"""
+
+from .data import Batch, Dataset, generate, load_trajectories, make_batch, sample_indices, uniform
+from .evaluate import (diffusion_error, energy_mse, evaluate, law_comparison, mae_over_time,
+                       rollout, state_mse)
+from .losses import (LOSSES, Loss, coisotropy_penalty, drift_diffusion_loss, gaussian_nll_loss,
+                     midpoint_step, qp_loss, rk4_loss, rollout_midpoint, ver_loss)
+from .models import HNN, MLPField, MODELS, PHNN, LearnedModel, StochasticPHNN
+from .train import CheckpointError, FitResult, fit, load, save
+
+__all__ = [
+    "HNN", "LOSSES", "MODELS", "PHNN", "Batch", "CheckpointError", "Dataset", "FitResult",
+    "LearnedModel", "Loss", "MLPField", "StochasticPHNN", "coisotropy_penalty",
+    "diffusion_error", "drift_diffusion_loss", "energy_mse", "evaluate", "fit",
+    "gaussian_nll_loss", "generate", "law_comparison", "load", "load_trajectories",
+    "mae_over_time", "make_batch", "midpoint_step", "qp_loss", "rk4_loss", "rollout",
+    "rollout_midpoint", "sample_indices", "save", "state_mse", "uniform", "ver_loss",
+]

@@ -1,0 +1,602 @@
+"""Training data for port-Hamiltonian networks: generated from any SPHS, or loaded.
+
+A :class:`Dataset` holds ``N`` trajectories on a common number of times ``T``:
+times ``t (N, T)``, states ``x (N, T, n)``, time derivatives ``dx (N, T, n)``
+and, when known, the true energy ``energy (N, T)``. Splits are by trajectory
+(never by time point, so that validation and test states are unseen paths).
+
+Derivatives are exact where the generating system is deterministic (the
+vector field evaluated at the true states, as Desai et al. did) and forward
+finite differences ``(x_{k+1} − x_k)/Δt`` otherwise (for an SDE the forward
+difference is the Euler estimate of the Itô drift, ``E[ΔX]/Δt = f + O(Δt)``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int, PRNGKeyArray
+
+FORMAT = "sphnn.nn dataset"
+FORMAT_VERSION = 1
+
+
+class Dataset(eqx.Module):
+    """Trajectories for training and evaluating learned models.
+
+    Attributes
+    ----------
+    t: ``(N, T)`` times of each trajectory (strictly increasing).
+    x: ``(N, T, n)`` observed states.
+    dx: ``(N, T, n)`` time derivatives (exact or finite differences), or ``None``.
+    energy: ``(N, T)`` true energy ``H(x)`` of the noise-free states, or ``None``.
+    meta: JSON-serialisable description (system, parameters, sampler, how
+        derivatives were obtained, measurement noise, seed).
+    """
+
+    t: Float[Array, "N T"]
+    x: Float[Array, "N T n"]
+    dx: Float[Array, "N T n"] | None = None
+    energy: Float[Array, "N T"] | None = None
+    meta: dict = eqx.field(default_factory=dict)
+
+    def __check_init__(self):
+        _check_arrays(np.asarray(self.t), np.asarray(self.x),
+                      None if self.dx is None else np.asarray(self.dx),
+                      None if self.energy is None else np.asarray(self.energy), "Dataset")
+
+    # -------------------------------------------------------------- sizes
+    @property
+    def n_traj(self) -> int:
+        return int(self.x.shape[0])
+
+    @property
+    def n_times(self) -> int:
+        return int(self.x.shape[1])
+
+    @property
+    def state_dim(self) -> int:
+        return int(self.x.shape[2])
+
+    @property
+    def dt(self) -> float:
+        """The median sampling interval."""
+        return float(np.median(np.diff(np.asarray(self.t), axis=1)))
+
+    @property
+    def horizon(self) -> float:
+        """Length of the longest trajectory's time window (normalises time inputs)."""
+        t = np.asarray(self.t)
+        return float(np.max(t[:, -1] - t[:, 0]))
+
+    @property
+    def t0(self) -> float:
+        return float(np.min(np.asarray(self.t)[:, 0]))
+
+    def __len__(self) -> int:
+        return self.n_traj
+
+    # ------------------------------------------------------------ splitting
+    def subset(self, idx) -> Dataset:
+        """The trajectories ``idx`` (an index array or slice)."""
+        idx = np.asarray(idx) if not isinstance(idx, slice) else idx
+        take = lambda a: None if a is None else a[idx]
+        return Dataset(self.t[idx], self.x[idx], take(self.dx), take(self.energy),
+                       meta=self.meta)
+
+    def split(self, fractions=(0.8, 0.1, 0.1), *, seed: int = 0) -> tuple[Dataset, ...]:
+        """Random split *by trajectory* into parts of the given fractions
+        (``(train, val, test)`` by default); each part gets at least one
+        trajectory when the fraction is positive."""
+        fractions = np.asarray(fractions, dtype=float)
+        if np.any(fractions < 0) or fractions.sum() <= 0:
+            raise ValueError(f"split fractions must be ≥ 0 and not all zero, got {fractions}")
+        fractions = fractions / fractions.sum()
+        N = self.n_traj
+        wanted = [int(f > 0) for f in fractions]
+        if sum(wanted) > N:
+            raise ValueError(f"cannot split {N} trajectories into {sum(wanted)} non-empty parts")
+        counts = np.floor(fractions * N).astype(int)
+        counts = np.maximum(counts, wanted)
+        while counts.sum() > N:  # take from the largest part
+            counts[np.argmax(counts)] -= 1
+        counts[np.argmax(fractions)] += N - counts.sum()
+        perm = np.random.default_rng(seed).permutation(N)
+        bounds = np.concatenate([[0], np.cumsum(counts)])
+        return tuple(self.subset(np.sort(perm[a:b])) for a, b in zip(bounds[:-1], bounds[1:],
+                                                                      strict=True))
+
+    # -------------------------------------------------------------- storage
+    def save(self, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
+        """Write an ``.npz`` (arrays ``t, x[, dx, energy]`` and a JSON ``meta``);
+        never pickle. Written atomically."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            raise ValueError(f"path must end in .npz, got {str(path)!r}")
+        if path.exists() and not overwrite:
+            raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
+        arrays = {"t": np.asarray(self.t), "x": np.asarray(self.x)}
+        if self.dx is not None:
+            arrays["dx"] = np.asarray(self.dx)
+        if self.energy is not None:
+            arrays["energy"] = np.asarray(self.energy)
+        meta = {**self.meta, "format": FORMAT, "format_version": FORMAT_VERSION}
+        arrays["meta"] = np.asarray(json.dumps(meta, default=_json_default))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(suffix=".npz", dir=path.parent)
+        os.close(fd)
+        try:
+            np.savez(tmp, **arrays)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> Dataset:
+        """Read an ``.npz`` written by :meth:`save` (or any file
+        :func:`load_trajectories` accepts)."""
+        return load_trajectories(path)
+
+    def to_trajectory(self):
+        """The states as a :class:`sphnn.Trajectory` (needs a common time grid)."""
+        from ..trajectory import Trajectory
+
+        t = np.asarray(self.t)
+        if not np.allclose(t, t[:1]):
+            raise ValueError("to_trajectory needs all trajectories on the same time grid")
+        return Trajectory(t=jnp.asarray(t[0]), x=self.x, meta=dict(self.meta))
+
+
+# ------------------------------------------------------------ generation
+def uniform(low: float | Float[Array, " n"] = -1.0, high: float | Float[Array, " n"] = 1.0):
+    """Initial-state sampler ``x₀ ~ U[low, high]ⁿ`` (per-component bounds allowed)."""
+
+    def sample(key: PRNGKeyArray, n_traj: int, n: int) -> Float[Array, "N n"]:
+        lo = jnp.broadcast_to(jnp.asarray(low, float), (n,))
+        hi = jnp.broadcast_to(jnp.asarray(high, float), (n,))
+        return jax.random.uniform(key, (n_traj, n), minval=lo, maxval=hi)
+
+    sample.description = f"uniform[{_bounds_text(low)}, {_bounds_text(high)}]"
+    return sample
+
+
+def generate(
+    system,
+    n_traj: int,
+    t1: float,
+    dt: float,
+    *,
+    key: PRNGKeyArray,
+    x0: Callable | Float[Array, "N n"] | None = None,
+    t0: float = 0.0,
+    measurement_noise: float = 0.0,
+    substeps: int | None = None,
+    scheme: str = "euler_maruyama",
+    integrator: str = "rk4",
+    rtol: float | None = None,
+) -> Dataset:
+    """Trajectories of ``system`` on ``[t0, t1]`` sampled every ``dt``.
+
+    Parameters
+    ----------
+    system: any :class:`sphnn.PHS` (its default control, e.g. a forcing, applies).
+    n_traj: number of trajectories.
+    key: ``jax.random`` key for the initial states, the process noise and the
+        measurement noise.
+    x0: initial-state sampler ``(key, n_traj, n) -> (n_traj, n)`` (default
+        :func:`uniform` on ``[−1, 1]ⁿ``) or the initial states themselves.
+    measurement_noise: standard deviation of Gaussian noise added to the
+        observed states (not to the derivatives or energies).
+    substeps: integration steps per sampling interval: for a stochastic system
+        (default 10) of ``scheme``; for a deterministic one (default 16) of the
+        classical RK4 method (``integrator="rk4"``: for the damped mass-spring at
+        ``dt = 0.1`` the states agree with the matrix exponential to 4e-11 over
+        [0, 30]). ``integrator="diffrax"`` uses Diffrax's adaptive ``Tsit5`` to
+        ``rtol`` (1e-10 in float64) instead (slower to compile).
+    scheme: the SDE scheme for a stochastic system.
+
+    The derivatives ``dx`` are the exact vector field at the true states for a
+    deterministic system, forward finite differences of the observed states
+    otherwise (the last point repeats the backward difference).
+    """
+    n = system.state_dim
+    if n_traj < 1:
+        raise ValueError(f"n_traj must be ≥ 1, got {n_traj}")
+    steps_f = (t1 - t0) / dt
+    n_steps = round(steps_f)
+    if n_steps < 1 or abs(steps_f - n_steps) > 1e-6 * max(1.0, steps_f):
+        raise ValueError(f"(t1 − t0)/dt must be a positive integer, got {steps_f:.6g}")
+    k_x0, k_path, k_meas = jax.random.split(key, 3)
+    sampler = uniform(-1.0, 1.0) if x0 is None else x0
+    if callable(sampler):
+        X0 = jnp.asarray(sampler(k_x0, n_traj, n), dtype=float)
+        x0_text = getattr(sampler, "description", getattr(sampler, "__name__", "callable"))
+    else:
+        X0 = jnp.asarray(sampler, dtype=float)
+        x0_text = "given"
+    if X0.shape != (n_traj, n):
+        raise ValueError(f"initial states must have shape ({n_traj}, {n}), got {X0.shape}")
+    ts = t0 + dt * jnp.arange(n_steps + 1, dtype=X0.dtype)
+    info = {
+        "system": system.name, "params": dict(system.params), "n_traj": n_traj,
+        "t0": float(t0), "t1": float(t1), "dt": float(dt), "x0": x0_text,
+        "measurement_noise": float(measurement_noise),
+        "key": np.asarray(jax.random.key_data(key)).tolist(),
+    }
+    if system.is_stochastic:
+        from ..simulate import simulate
+
+        substeps = 10 if substeps is None else int(substeps)
+        traj = simulate(system, X0, t1, dt / substeps, key=k_path, scheme=scheme,
+                        save_every=substeps, t0=t0, keep_increments=False, progress=False)
+        xs = traj.x
+        dxs = _forward_differences(ts, xs)
+        energy = _fields(system, ts, xs)[1]
+        info.update(derivatives="forward finite differences", scheme=scheme, substeps=substeps)
+    else:
+        if integrator == "rk4":
+            substeps = 16 if substeps is None else int(substeps)
+            xs, dxs, energy = _deterministic(system, X0, ts, substeps)
+            info.update(solver="rk4", substeps=substeps)
+        elif integrator == "diffrax":
+            tol = rtol if rtol is not None else (1e-10 if X0.dtype == jnp.float64 else 1e-6)
+            xs = _integrate(system, X0, ts, tol)
+            dxs, energy = _fields(system, ts, xs)
+            info.update(solver="diffrax.Tsit5", rtol=tol)
+        else:
+            raise ValueError(f"integrator must be 'rk4' or 'diffrax', got {integrator!r}")
+        info.update(derivatives="exact")
+    if measurement_noise:
+        xs = xs + measurement_noise * jax.random.normal(k_meas, xs.shape, xs.dtype)
+        if system.is_stochastic:
+            dxs = _forward_differences(ts, xs)
+    if not bool(jnp.all(jnp.isfinite(xs))):
+        raise ValueError("generate: the simulated states contain NaN/Inf; try a smaller dt")
+    T = jnp.broadcast_to(ts, (n_traj, ts.shape[0]))
+    return Dataset(T, xs, dxs, energy, meta=info)
+
+
+@eqx.filter_jit
+def _fields(system, ts, xs):
+    dxs = jax.vmap(jax.vmap(lambda t, x: system.drift(t, x)), in_axes=(None, 0))(ts, xs)
+    return dxs, jax.vmap(jax.vmap(system.hamiltonian))(xs)
+
+
+@eqx.filter_jit
+def _deterministic(system, X0, ts, substeps):
+    xs = integrate_grid(system.drift, X0, ts, substeps)
+    return (xs, *_fields(system, ts, xs))
+
+
+@jax.jit
+def _forward_differences(ts, xs):
+    d = jnp.diff(xs, axis=1) / jnp.diff(ts)[None, :, None]
+    return jnp.concatenate([d, d[:, -1:]], axis=1)
+
+
+@eqx.filter_jit
+def integrate_grid(field: Callable, X0: Float[Array, "P n"], ts: Float[Array, " T"],
+                   substeps: int = 16) -> Float[Array, "P T n"]:
+    """Integrate ``ẋ = field(t, x)`` from each row of ``X0`` on the uniform
+    grid ``ts`` with ``substeps`` classical RK4 steps per interval."""
+    from .losses import rk4_step
+
+    dt = ts[1] - ts[0]
+    h = dt / substeps
+    step = jax.vmap(lambda t, x: rk4_step(field, t, x, h), in_axes=(None, 0))
+
+    def interval(x, t0):
+        x, _ = jax.lax.scan(lambda y, j: (step(t0 + j * h, y), None), x, jnp.arange(substeps))
+        return x, x
+
+    _, xs = jax.lax.scan(interval, X0, ts[:-1])
+    return jnp.concatenate([X0[:, None], xs.swapaxes(0, 1)], axis=1)
+
+
+@eqx.filter_jit
+def _integrate(system, X0, ts, tol):
+    import diffrax
+
+    term = diffrax.ODETerm(lambda t, x, args: system.drift(t, x))
+    ctrl = diffrax.PIDController(rtol=tol, atol=tol)
+
+    def one(x0):
+        sol = diffrax.diffeqsolve(term, diffrax.Tsit5(), ts[0], ts[-1], (ts[1] - ts[0]) / 4, x0,
+                                  saveat=diffrax.SaveAt(ts=ts), stepsize_controller=ctrl,
+                                  max_steps=None)
+        return sol.ys
+
+    return jax.vmap(one)(X0)
+
+
+# ------------------------------------------------------------------ batches
+class Batch(eqx.Module):
+    """A minibatch of transitions ``x_k → x_{k+1}`` (what every loss reads).
+
+    ``t, x, dt (B,), x_next, dx (B, n)``, the true ``energy (B,)`` and, for
+    rollout losses, windows ``(K, L+1, n)`` of consecutive states starting at
+    the first ``K`` samples, with their start times ``window_t (K,)``."""
+
+    t: Float[Array, " B"]
+    x: Float[Array, "B n"]
+    x_next: Float[Array, "B n"]
+    dt: Float[Array, " B"]
+    dx: Float[Array, "B n"] | None = None
+    energy: Float[Array, " B"] | None = None
+    window: Float[Array, "K L n"] | None = None
+    window_t: Float[Array, " K"] | None = None
+
+
+def sample_indices(data: Dataset, window: int = 0) -> tuple[Int[Array, " S"], Int[Array, " S"]]:
+    """All valid ``(trajectory, time)`` indices of transitions (and of windows of
+    ``window`` steps when ``window > 0``)."""
+    last = data.n_times - 1 - max(1, window)
+    if last < 0:
+        raise ValueError(
+            f"trajectories of {data.n_times} times are too short for a window of {window} steps"
+        )
+    i, k = np.meshgrid(np.arange(data.n_traj), np.arange(last + 1), indexing="ij")
+    return jnp.asarray(i.ravel()), jnp.asarray(k.ravel())
+
+
+def make_batch(data: Dataset, i, k, window: int = 0, n_windows: int = 0) -> Batch:
+    """Gather the batch at trajectory indices ``i`` and time indices ``k``
+    (traceable: use inside ``jit``)."""
+    t = data.t[i, k]
+    dt = data.t[i, k + 1] - t
+    win = win_t = None
+    if window > 0 and n_windows > 0:
+        K = min(n_windows, i.shape[0])
+        take = lambda a, b: jax.lax.dynamic_slice_in_dim(data.x[a], b, window + 1, axis=0)
+        win = jax.vmap(take)(i[:K], k[:K])
+        win_t = t[:K]
+    return Batch(
+        t=t, x=data.x[i, k], x_next=data.x[i, k + 1], dt=dt,
+        dx=None if data.dx is None else data.dx[i, k],
+        energy=None if data.energy is None else data.energy[i, k],
+        window=win, window_t=win_t,
+    )
+
+
+# ----------------------------------------------------------------- loading
+def load_trajectories(
+    path: str | os.PathLike,
+    *,
+    time_column: str = "t",
+    trajectory_column: str | None = None,
+    state_columns: list[str] | None = None,
+    derivative_columns: list[str] | None = None,
+    energy_column: str | None = None,
+) -> Dataset:
+    """Load users' trajectories from ``.npz`` or CSV.
+
+    ``.npz``: arrays ``t`` (``(T,)`` or ``(N, T)``) and ``x`` (``(N, T, n)`` or
+    ``(T, n)``), optional ``dx`` (same shape as ``x``) and ``energy``
+    (``(N, T)``); a :class:`sphnn.Trajectory` file is accepted as it is.
+
+    CSV: a header of named columns; ``time_column`` (default ``t``), an
+    optional trajectory id column (``trajectory_column``, auto-detected as
+    ``trajectory``, ``traj`` or ``path``), the state columns (default: every
+    other column except derivatives and energy), derivatives (default: the
+    columns ``d<state>`` when all exist) and the energy (``H`` or ``energy``).
+
+    Raises a ``ValueError`` naming the place of the problem for NaN/Inf values,
+    trajectories of different lengths (ragged), non-increasing time, and
+    missing or malformed columns. When no derivatives are given they are
+    computed by forward finite differences.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no data file at {path}")
+    if path.suffix == ".npz":
+        t, x, dx, energy, meta = _read_npz(path)
+    elif path.suffix in (".csv", ".txt"):
+        t, x, dx, energy, meta = _read_csv(path, time_column, trajectory_column, state_columns,
+                                           derivative_columns, energy_column)
+    else:
+        raise ValueError(f"{path}: expected a .npz or .csv file, got {path.suffix!r}")
+    _check_arrays(t, x, dx, energy, str(path))
+    meta = {**meta, "source": str(path)}
+    if dx is None:
+        d = np.diff(x, axis=1) / np.diff(t, axis=1)[..., None]
+        dx = np.concatenate([d, d[:, -1:]], axis=1)
+        meta.setdefault("derivatives", "forward finite differences")
+    else:
+        meta.setdefault("derivatives", "given")
+    return Dataset(jnp.asarray(t, float), jnp.asarray(x, float), jnp.asarray(dx, float),
+                   None if energy is None else jnp.asarray(energy, float), meta=meta)
+
+
+def _read_npz(path):
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            contents = {k: data[k] for k in data.files}
+    except ValueError as err:
+        if "object arrays" in str(err).lower():
+            raise ValueError(
+                f"{path}: holds object arrays (ragged trajectories?); sphnn needs rectangular "
+                f"arrays t (N, T) and x (N, T, n) of equal lengths: resample or trim them"
+            ) from err
+        raise ValueError(f"{path} is not a readable .npz file: {err}") from err
+    except (zipfile.BadZipFile, OSError, EOFError) as err:
+        raise ValueError(f"{path} is not a readable .npz file: {err}") from err
+    for key in ("t", "x"):
+        if key not in contents:
+            raise ValueError(f"{path}: missing array {key!r} (found {sorted(contents)})")
+    meta = {}
+    if "meta" in contents:
+        try:
+            meta = json.loads(str(contents["meta"]))
+        except json.JSONDecodeError:
+            meta = {}
+    meta = {k: v for k, v in meta.items() if k not in ("format", "format_version")}
+    t = np.asarray(contents["t"], dtype=float)
+    x = np.asarray(contents["x"], dtype=float)
+    if x.ndim == 2:
+        x = x[None]
+    if x.ndim != 3:
+        raise ValueError(f"{path}: x must have shape (N, T, n) or (T, n), got {x.shape}")
+    if t.ndim == 1:
+        if t.shape[0] != x.shape[1]:
+            raise ValueError(
+                f"{path}: ragged lengths: t has {t.shape[0]} times but x has {x.shape[1]}"
+            )
+        t = np.broadcast_to(t, x.shape[:2]).copy()
+    dx = contents.get("dx")
+    energy = contents.get("energy")
+    return (t, x, None if dx is None else np.asarray(dx, float),
+            None if energy is None else np.asarray(energy, float), meta)
+
+
+def _read_csv(path, time_column, trajectory_column, state_columns, derivative_columns,
+              energy_column):
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise ValueError(f"{path}: empty CSV file") from None
+        rows = [r for r in reader if r and any(c.strip() for c in r)]
+    if len(set(header)) != len(header):
+        raise ValueError(f"{path}: duplicate column names in header {header}")
+    if time_column not in header:
+        raise ValueError(f"{path}: no time column {time_column!r} in header {header}")
+    if trajectory_column is None:
+        trajectory_column = next((c for c in ("trajectory", "traj", "path") if c in header), None)
+    elif trajectory_column not in header:
+        raise ValueError(f"{path}: no trajectory column {trajectory_column!r} in header {header}")
+    if energy_column is None:
+        energy_column = next((c for c in ("H", "energy") if c in header), None)
+    elif energy_column not in header:
+        raise ValueError(f"{path}: no energy column {energy_column!r} in header {header}")
+    used = {time_column, trajectory_column, energy_column}
+    if state_columns is None:
+        rest = [c for c in header if c not in used]
+        state_columns = [c for c in rest if not (c.startswith("d") and c[1:] in rest)]
+    missing = [c for c in state_columns if c not in header]
+    if missing or not state_columns:
+        raise ValueError(f"{path}: state columns {missing or state_columns} not in header {header}")
+    if derivative_columns is None:
+        guess = [f"d{c}" for c in state_columns]
+        derivative_columns = guess if all(g in header for g in guess) else None
+    elif any(c not in header for c in derivative_columns):
+        raise ValueError(f"{path}: derivative columns {derivative_columns} not all in {header}")
+
+    col = {name: j for j, name in enumerate(header)}
+    values = np.full((len(rows), len(header)), np.nan)
+    for r, row in enumerate(rows):
+        if len(row) != len(header):
+            raise ValueError(
+                f"{path}: row {r + 2} has {len(row)} fields, the header has {len(header)}"
+            )
+        for j, cell in enumerate(row):
+            if header[j] == trajectory_column:
+                continue
+            try:
+                values[r, j] = float(cell)
+            except ValueError:
+                raise ValueError(
+                    f"{path}: row {r + 2}, column {header[j]!r}: {cell!r} is not a number"
+                ) from None
+    numeric = [c for c in [time_column, *state_columns, *(derivative_columns or []),
+                           *([energy_column] if energy_column else [])]]
+    for c in numeric:
+        bad = np.flatnonzero(~np.isfinite(values[:, col[c]]))
+        if bad.size:
+            raise ValueError(
+                f"{path}: NaN/Inf in column {c!r} at row {bad[0] + 2} "
+                f"({bad.size} bad value(s)); remove or fill them"
+            )
+    if trajectory_column is None:
+        groups = [np.arange(len(rows))]
+        names = ["0"]
+    else:
+        ids = [row[col[trajectory_column]].strip() for row in rows]
+        names = list(dict.fromkeys(ids))
+        groups = [np.array([r for r, v in enumerate(ids) if v == name]) for name in names]
+    lengths = [len(g) for g in groups]
+    if len(set(lengths)) > 1:
+        a, b = int(np.argmax(lengths)), int(np.argmin(lengths))
+        raise ValueError(
+            f"{path}: ragged lengths: trajectory {names[a]!r} has {lengths[a]} rows but "
+            f"{names[b]!r} has {lengths[b]}; sphnn needs equal lengths (resample or trim)"
+        )
+    for name, g in zip(names, groups, strict=True):
+        t = values[g, col[time_column]]
+        bad = np.flatnonzero(np.diff(t) <= 0)
+        if bad.size:
+            r = g[bad[0] + 1]
+            raise ValueError(
+                f"{path}: time is not strictly increasing in trajectory {name!r} at row {r + 2} "
+                f"(t = {t[bad[0] + 1]:.6g} after {t[bad[0]]:.6g})"
+            )
+    pick = lambda cols: np.stack([values[g][:, [col[c] for c in cols]] for g in groups])
+    t = np.stack([values[g, col[time_column]] for g in groups])
+    x = pick(state_columns)
+    dx = pick(derivative_columns) if derivative_columns else None
+    energy = np.stack([values[g, col[energy_column]] for g in groups]) if energy_column else None
+    meta = {"columns": {"time": time_column, "trajectory": trajectory_column,
+                        "state": state_columns, "derivatives": derivative_columns,
+                        "energy": energy_column}, "trajectory_ids": names}
+    return t, x, dx, energy, meta
+
+
+def _check_arrays(t, x, dx, energy, where):
+    if x.ndim != 3:
+        raise ValueError(f"{where}: x must have shape (N, T, n), got {x.shape}")
+    if t.shape != x.shape[:2]:
+        raise ValueError(
+            f"{where}: ragged lengths: t has shape {t.shape} but x has {x.shape[:2]} times"
+        )
+    if x.shape[1] < 2:
+        raise ValueError(f"{where}: trajectories need at least 2 times, got {x.shape[1]}")
+    for name, a in (("t", t), ("x", x), ("dx", dx), ("energy", energy)):
+        if a is None:
+            continue
+        if name in ("dx",) and a.shape != x.shape:
+            raise ValueError(f"{where}: dx must have the shape of x {x.shape}, got {a.shape}")
+        if name == "energy" and a.shape != x.shape[:2]:
+            raise ValueError(f"{where}: energy must have shape {x.shape[:2]}, got {a.shape}")
+        if isinstance(a, jax.core.Tracer):
+            continue
+        finite = np.isfinite(a)
+        if not finite.all():
+            idx = np.argwhere(~finite)[0]
+            raise ValueError(
+                f"{where}: NaN/Inf in {name} at trajectory {idx[0]}, time index {idx[1]}"
+            )
+    if not isinstance(t, jax.core.Tracer):
+        bad = np.argwhere(np.diff(t, axis=1) <= 0)
+        if bad.size:
+            i, k = bad[0]
+            raise ValueError(
+                f"{where}: time is not strictly increasing in trajectory {i} at index {k + 1} "
+                f"(t = {t[i, k + 1]:.6g} after {t[i, k]:.6g})"
+            )
+
+
+def _bounds_text(v) -> str:
+    a = np.asarray(v, dtype=float)
+    return f"{float(a):g}" if a.ndim == 0 else ",".join(f"{float(b):g}" for b in a)
+
+
+def _json_default(obj):
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    raise TypeError(f"meta value of type {type(obj).__name__} is not JSON-serialisable")
+
+
+__all__ = ["Batch", "Dataset", "generate", "load_trajectories", "make_batch", "sample_indices",
+           "uniform"]

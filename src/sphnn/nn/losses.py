@@ -1,0 +1,281 @@
+"""The paper's training objectives (§5), as pure functions ``loss(model, batch) -> scalar``.
+
+Each loss is a :class:`Loss` object: callable, named, and declaring what it
+reads from a :class:`~sphnn.nn.data.Batch` (derivatives, energies, rollout
+windows). Losses add: ``drift_diffusion_loss(1e2) + coisotropy_penalty(1.0)``.
+
+Averages are over the batch; squared norms are summed over state components,
+as in the paper's formulas.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+
+from .data import Batch
+
+
+class Loss(eqx.Module):
+    """A named objective ``fn(model, batch) -> scalar`` with its data needs.
+
+    ``needs`` ⊆ {"dx", "energy"}; ``period`` (a time) asks the trainer for
+    rollout windows of ``round(period/dt)`` steps, ``n_windows`` of them per
+    batch."""
+
+    fn: Callable
+    name: str = eqx.field(static=True)
+    needs: frozenset = eqx.field(static=True, default=frozenset())
+    period: float | None = eqx.field(static=True, default=None)
+    n_windows: int = eqx.field(static=True, default=0)
+
+    def __call__(self, model, batch: Batch):
+        return self.fn(model, batch)
+
+    def window_steps(self, dt: float) -> int:
+        """Rollout window length in steps for sampling interval ``dt`` (0: none)."""
+        if self.period is None or self.n_windows == 0:
+            return 0
+        return max(1, round(self.period / dt))
+
+    def __add__(self, other: Loss) -> Loss:
+        if not isinstance(other, Loss):
+            return NotImplemented
+        if self.period is not None and other.period is not None and self.period != other.period:
+            raise ValueError("cannot add two rollout losses with different periods")
+        f, g = self.fn, other.fn
+        return Loss(lambda m, b: f(m, b) + g(m, b), name=f"{self.name} + {other.name}",
+                    needs=self.needs | other.needs,
+                    period=self.period if self.period is not None else other.period,
+                    n_windows=max(self.n_windows, other.n_windows))
+
+
+def _need(batch: Batch, field: str, loss: str):
+    value = getattr(batch, field)
+    if value is None:
+        what = {"dx": "time derivatives (dx)", "energy": "true energies (energy)",
+                "window": "rollout windows"}[field]
+        raise ValueError(f"{loss} needs {what} in the data, and they are missing")
+    return value
+
+
+def _drift(model, t, x):
+    return jax.vmap(model.drift)(t, x)
+
+
+def _diffusion(model, t, x, loss):
+    if not getattr(model, "is_stochastic", False):
+        raise ValueError(
+            f"{loss} needs a model with a diffusion Σ_θ (StochasticPHNN), got "
+            f"{type(model).__name__}"
+        )
+    return jax.vmap(model.diffusion)(t, x)
+
+
+# ---------------------------------------------------------------- L_qp
+def _qp(model, batch):
+    dx = _need(batch, "dx", "qp_loss")
+    r = _drift(model, batch.t, batch.x) - dx
+    return jnp.mean(jnp.sum(r**2, axis=-1))
+
+
+qp_loss = Loss(_qp, name="qp", needs=frozenset({"dx"}))
+"""Paper eq. ``loss``: ``L_qp = ‖q̂̇ − q̇‖² + ‖p̂̇ − ṗ‖²`` averaged over the batch
+(the predicted vector field against the observed time derivatives)."""
+
+
+# ------------------------------------------------------- drift-diffusion
+def drift_diffusion_loss(lam: float = 1.0, alpha: float = 0.0, *, centred: bool = False) -> Loss:
+    """Paper eqs. ``stoch_loss`` and ``stoch_loss_ddphnn``::
+
+        L = (1/Δt)‖ΔX − f̂Δt‖² + λ (1/Δt)‖ΔXΔXᵀ − Σ̂Σ̂ᵀΔt‖_F² + α‖Σ̂‖₁
+
+    with ``f̂ = f_θ(X_t)`` the Itô drift and ``Σ̂ = Σ_θ(X_t)``: the first two
+    moments of the Euler–Maruyama increment, ``E[ΔX] = fΔt + O(Δt²)`` and
+    ``cov[ΔX] = ΣΣᵀΔt + O(Δt²)``.
+
+    ``centred=True`` uses the drift residual ``r = ΔX − f̂Δt`` in the second
+    moment (``‖rrᵀ − Σ̂Σ̂ᵀΔt‖_F²``): the raw ``ΔXΔXᵀ`` of the paper has mean
+    ``ΣΣᵀΔt + ffᵀΔt²``, so its minimiser over-estimates ``ΣΣᵀ`` by ``ffᵀΔt``,
+    which the centred form removes."""
+
+    def fn(model, batch):
+        dt = batch.dt
+        dX = batch.x_next - batch.x
+        f = _drift(model, batch.t, batch.x)
+        S = _diffusion(model, batch.t, batch.x, "drift_diffusion_loss")
+        r = dX - f * dt[:, None]
+        drift = jnp.sum(r**2, -1) / dt
+        m = r if centred else dX
+        outer = m[:, :, None] * m[:, None, :]
+        cov = jnp.einsum("bik,bjk->bij", S, S) * dt[:, None, None]
+        diff = jnp.sum((outer - cov) ** 2, axis=(-2, -1)) / dt
+        l1 = jnp.sum(jnp.abs(S), axis=(-2, -1))
+        return jnp.mean(drift + lam * diff + alpha * l1)
+
+    name = "dd" + ("-centred" if centred else "")
+    return Loss(fn, name=f"{name}(λ={lam:g}, α={alpha:g})")
+
+
+def gaussian_nll_loss(jitter: float = 1e-8) -> Loss:
+    """One-step Gaussian likelihood of Euler–Maruyama (Dietrich et al.), the
+    comparison objective for ``drift_diffusion_loss``::
+
+        −log N(ΔX; f̂Δt, Σ̂Σ̂ᵀΔt) = ½ rᵀ(Σ̂Σ̂ᵀΔt)⁻¹r + ½ log det(2π Σ̂Σ̂ᵀΔt)
+
+    averaged over the batch, with ``r = ΔX − f̂Δt`` and ``jitter·I`` added to
+    ``Σ̂Σ̂ᵀ`` (a degenerate Σ has no density)."""
+
+    def fn(model, batch):
+        dt = batch.dt
+        n = batch.x.shape[-1]
+        f = _drift(model, batch.t, batch.x)
+        S = _diffusion(model, batch.t, batch.x, "gaussian_nll_loss")
+        cov = (jnp.einsum("bik,bjk->bij", S, S) + jitter * jnp.eye(n)) * dt[:, None, None]
+        r = batch.x_next - batch.x - f * dt[:, None]
+        chol = jnp.linalg.cholesky(cov)
+        z = jax.vmap(lambda c, v: jax.scipy.linalg.solve_triangular(c, v, lower=True))(chol, r)
+        logdet = 2 * jnp.sum(jnp.log(jnp.diagonal(chol, axis1=-2, axis2=-1)), -1)
+        return jnp.mean(0.5 * jnp.sum(z**2, -1) + 0.5 * logdet + 0.5 * n * jnp.log(2 * jnp.pi))
+
+    return Loss(fn, name=f"em-nll(jitter={jitter:g})")
+
+
+# ------------------------------------------------------------ VER loss
+def midpoint_step(field: Callable, t, x, h, *, solver: str = "newton", tol: float | None = None,
+                  max_steps: int = 32):
+    """One implicit-midpoint step ``x' = x + h f(t + h/2, (x + x')/2)``.
+
+    ``solver="newton"`` solves it with Optimistix's Newton method and
+    differentiates through the solution by the implicit function theorem
+    (``optx.ImplicitAdjoint``); ``"fixed_point"`` iterates the map
+    ``max_steps`` times and backpropagates through the iterations
+    (cheaper for small ``h``·Lip(f))."""
+    tol = tol if tol is not None else (1e-10 if x.dtype == jnp.float64 else 1e-5)
+    y0 = x + h * field(t, x)
+    if solver == "fixed_point":
+        def body(y, _):
+            return x + h * field(t + 0.5 * h, 0.5 * (x + y)), None
+
+        y, _ = jax.lax.scan(body, y0, None, length=max_steps)
+        return y
+    if solver != "newton":
+        raise ValueError(f"solver must be 'newton' or 'fixed_point', got {solver!r}")
+
+    def residual(y, args):
+        f, x, t, h = args
+        return y - x - h * f(t + 0.5 * h, 0.5 * (x + y))
+
+    sol = optx.root_find(residual, optx.Newton(rtol=tol, atol=tol), y0, args=(field, x, t, h),
+                         adjoint=optx.ImplicitAdjoint(), max_steps=max_steps, throw=False)
+    return sol.value
+
+
+def rollout_midpoint(model, x0, t0, h, steps: int, *, solver: str = "newton"):
+    """Implicit-midpoint rollout ``(steps + 1, n)`` of ``model.drift`` from ``x0``."""
+    field = model.drift
+
+    def body(x, k):
+        y = midpoint_step(field, t0 + k * h, x, h, solver=solver)
+        return y, y
+
+    _, ys = jax.lax.scan(body, x0, jnp.arange(steps))
+    return jnp.concatenate([x0[None], ys], axis=0)
+
+
+def ver_loss(lam_E: float = 1.0, *, period: float = 2 * jnp.pi, n_rollouts: int = 4,
+             rollout_weight: float = 1.0, solver: str = "newton") -> Loss:
+    """The VER objective (paper §5, third loss)::
+
+        L_VER = L_vf + λ_E L_E + L_roll
+        L_vf   = (1/m) Σ ‖f_θ(x_i) − f_i‖²
+        L_E    = (1/m) Σ ((H_θ(x_i) − H̄_θ) − (h_i − h̄))²          (batch-centred)
+        L_roll = (1/K) Σ_r (1/(L+1)) Σ_t ‖X̂_t^(r) − X_t^(r)‖²
+
+    where ``X̂`` is the implicit-midpoint rollout
+    ``X̂_{t+1} = X̂_t + Δt f_θ(t + Δt/2, (X̂_t + X̂_{t+1})/2)`` from ``X̂_0 = X_0``
+    over one ``period`` (``L = period/Δt`` steps), ``K = n_rollouts`` windows
+    per batch. The paper writes ``f_θ = J∇H_θ`` (an HNN); here ``f_θ`` is the
+    model's own vector field (with damping and force for a PHNN). Models
+    without a Hamiltonian (:class:`MLPField`) skip ``L_E``.
+    The implicit step is solved by Newton's method with the implicit-function
+    adjoint (:func:`midpoint_step`); ``solver="fixed_point"`` is the cheaper
+    alternative."""
+
+    def fn(model, batch):
+        dx = _need(batch, "dx", "ver_loss")
+        r = _drift(model, batch.t, batch.x) - dx
+        total = jnp.mean(jnp.sum(r**2, -1))
+        if lam_E and not _no_energy(model):
+            h = _need(batch, "energy", "ver_loss")
+            H = jax.vmap(model.hamiltonian)(batch.x)
+            e = (H - H.mean()) - (h - h.mean())
+            total = total + lam_E * jnp.mean(e**2)
+        if rollout_weight:
+            win = _need(batch, "window", "ver_loss")
+            steps = win.shape[1] - 1
+            h_step = batch.dt[: win.shape[0]]
+            pred = jax.vmap(lambda x0, t0, hh: rollout_midpoint(model, x0, t0, hh, steps,
+                                                                solver=solver))(
+                win[:, 0], batch.window_t, h_step)
+            total = total + rollout_weight * jnp.mean(jnp.sum((pred - win) ** 2, -1))
+        return total
+
+    needs = {"dx"} | ({"energy"} if lam_E else set())
+    return Loss(fn, name=f"ver(λ_E={lam_E:g})", needs=frozenset(needs),
+                period=float(period) if rollout_weight else None,
+                n_windows=int(n_rollouts) if rollout_weight else 0)
+
+
+def _no_energy(model) -> bool:
+    from .models import MLPField
+
+    return isinstance(model, MLPField)
+
+
+# ------------------------------------------------------------ coisotropy
+def coisotropy_penalty(lam: float = 1.0) -> Loss:
+    """``λ ‖∇H_θᵀ Σ_θ‖²`` averaged over the batch (paper eq. ``eq:coisotropy``
+    as a soft constraint, for models not projected by construction)."""
+
+    def fn(model, batch):
+        S = _diffusion(model, batch.t, batch.x, "coisotropy_penalty")
+        g = jax.vmap(jax.grad(model.hamiltonian))(batch.x)
+        z = jnp.einsum("bi,bij->bj", g, S)
+        return lam * jnp.mean(jnp.sum(z**2, -1))
+
+    return Loss(fn, name=f"coisotropy(λ={lam:g})")
+
+
+# ---------------------------------------------------------- embedded RK4
+def rk4_step(field: Callable, t, x, h):
+    """One classical Runge–Kutta step of ``ẋ = field(t, x)``."""
+    k1 = field(t, x)
+    k2 = field(t + h / 2, x + h / 2 * k1)
+    k3 = field(t + h / 2, x + h / 2 * k2)
+    k4 = field(t + h, x + h * k3)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _rk4(model, batch):
+    pred = jax.vmap(lambda t, x, h: rk4_step(model.drift, t, x, h))(batch.t, batch.x, batch.dt)
+    r = (pred - batch.x_next) / batch.dt[:, None]
+    return jnp.mean(jnp.sum(r**2, -1))
+
+
+rk4_loss = Loss(_rk4, name="rk4")
+"""Desai et al.'s embedded-integrator loss: one RK4 step of the model from
+``x_k`` against the observed ``x_{k+1}``, ``‖(RK4_θ(x_k) − x_{k+1})/Δt‖²``
+(divided by ``Δt`` so that it is on the scale of ``qp_loss``); needs no
+derivatives."""
+
+
+LOSSES = {"qp": lambda **kw: qp_loss, "dd": drift_diffusion_loss, "ver": ver_loss,
+          "nll": gaussian_nll_loss, "rk4": lambda **kw: rk4_loss}
+
+__all__ = ["LOSSES", "Loss", "coisotropy_penalty", "drift_diffusion_loss", "gaussian_nll_loss",
+           "midpoint_step", "qp_loss", "rk4_loss", "rk4_step", "rollout_midpoint", "ver_loss"]
