@@ -152,6 +152,22 @@ def test_correlated_control_driver_enters_cross_variation():
     np.testing.assert_allclose(each(lambda x: corr(x, u)), each(by_hand), rtol=1e-13, atol=1e-15)
 
 
+def test_conversion_refused_when_correction_depends_on_u():
+    # Σ correlated with the control driver: the correction holds (DΣ)(ε_C G u),
+    # which a drift x -> a(x) cannot carry; drift() itself handles it.
+    S1 = jnp.array([[0.0, 0.4], [-0.4, 0.1]])
+    kw = dict(G=jnp.array([[0.0], [1.0]]), noise=lambda x: (S1 @ x)[:, None],
+              convention="stratonovich", control_noise=0.5, state_dim=2)
+    coupled = sphnn.PHS(lambda x: 0.5 * x @ x, J2, correlation=[[1.0, 0.6], [0.6, 1.0]], **kw)
+    with pytest.raises(ValueError, match="Σ is correlated with the control drivers"):
+        coupled.to_ito()
+    # Uncorrelated, the conversion keeps the Itô drift whatever u is.
+    plain = sphnn.PHS(lambda x: 0.5 * x @ x, J2, **kw)
+    x, u = jnp.array([1.0, 2.0]), jnp.array([3.0])
+    np.testing.assert_allclose(plain.to_ito().drift(1.0, x, u), plain.drift(1.0, x, u),
+                               rtol=1e-14)
+
+
 def test_correlated_conversion_round_trip():
     sys, *_ = _linear_correlated("stratonovich")
     there, back = sys.to_ito(), sys.to_ito().to_stratonovich()
@@ -170,6 +186,16 @@ def test_mass_spring_generator(c, sigma):
     np.testing.assert_allclose(each(lambda x: L(0.0, x)), -c * p**2 + sigma**2 / 2, **tol)
     np.testing.assert_allclose(each(lambda x: L(0.0, x, jnp.array([2.0]))),
                                -c * p**2 + 2.0 * p + sigma**2 / 2, **tol)
+
+
+def test_generator_uses_default_forcing():
+    # u = sin 3t enters LH = −c p² + p u + σ²/2 at the time asked.
+    L = sphnn.generator(mass_spring(c=0.3, sigma=0.5, forcing="sin(3*t)"))
+    p = STATES[:, 1]
+    for t in (0.0, 0.4):
+        np.testing.assert_allclose(each(lambda x, t=t: L(t, x)),
+                                   -0.3 * p**2 + p * np.sin(3 * t) + 0.125, rtol=1e-13,
+                                   atol=1e-15)
 
 
 def test_generator_of_observable():

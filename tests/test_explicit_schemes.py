@@ -6,13 +6,16 @@ over five step sizes, every step size driven by the same Brownian paths
 - Euler–Maruyama ½ and Milstein 1 on geometric Brownian motion (exact solution);
 - Heun 1 on GBM read in Stratonovich form (scalar noise commutes) and on the
   damped mass-spring with additive noise (exact linear recursion on a fine grid);
-- Euler–Maruyama 1 on additive noise.
+- Euler–Maruyama 1 on additive noise;
+- Milstein 1 on the 2-d stochastic rotation (Stratonovich, multiplicative),
+  exact solution X_T = e^{J(T + c W_T)} X_0.
 References and increments are computed in NumPy/SciPy, independently of JAX.
 The weak order of Euler–Maruyama is fitted on E[X_T] of an Ornstein–Uhlenbeck
 process, with the exact solution on the same paths as a control variate so
 that the O(h) bias stands far above the Monte Carlo error.
 """
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -20,7 +23,8 @@ from scipy.linalg import expm
 
 import sphnn
 from sphnn.schemes import SCHEMES, EulerMaruyama, Heun, Milstein
-from sphnn.systems import mass_spring
+from sphnn.schemes.brownian import increments, truncation_bound
+from sphnn.systems import mass_spring, stochastic_rotation
 
 T = 1.0
 PATHS = 1000
@@ -98,6 +102,15 @@ def test_heun_converges_to_stratonovich_solution(gbm_paths):
     assert abs(order - 1.0) < 0.15, (order, errs)  # measured 1.00
 
 
+def test_milstein_strong_order_one_on_rotation():
+    c, x0 = 0.8, np.array([1.0, 0.0])
+    dW = brownian(4, PATHS, 2**9)
+    theta = T + c * dW.sum((1, 2))
+    exact = np.stack([np.cos(theta), -np.sin(theta)], axis=1)  # e^{Jθ}(1, 0)
+    order, errs = strong_order(stochastic_rotation(c), x0, "milstein", dW, exact, GBM_STEPS)
+    assert abs(order - 1.0) < 0.15, (order, errs)  # measured 1.00
+
+
 # ------------------------------------------------------ additive noise
 C_MS, SIGMA_MS = 0.5, 0.5
 
@@ -161,6 +174,29 @@ def test_euler_maruyama_weak_order_one_on_ou():
         errs.append(abs(err))
     order = fitted_order(hs, errs)
     assert abs(order - 1.0) < 0.2, (order, errs)  # measured 1.02
+
+
+# ------------------------------------------------------ increments
+def test_correlated_increments():
+    # ΔW = √h L ξ with L Lᵀ = C: sample covariance ≈ C h.
+    C = jnp.array([[1.0, 0.7], [0.7, 1.0]])
+    sys = sphnn.PHS(lambda x: 0.5 * x @ x, sphnn.canonical_J(1), noise=jnp.eye(2) * 0.1,
+                    correlation=C)
+    tr = sphnn.simulate(sys, jnp.zeros(2), 1.0, 0.05, key=jax.random.key(0), n_paths=500)
+    dW = np.asarray(tr.dW).reshape(-1, 2)  # 10 000 increments
+    cov = np.cov(dW.T) / 0.05
+    np.testing.assert_allclose(cov, C, atol=0.05)  # standard error ≈ 0.014
+    assert abs(dW.mean()) < 4 * np.sqrt(0.05 / dW.size)
+
+
+def test_truncated_increments():
+    h = 0.01
+    bound = float(truncation_bound(h))
+    np.testing.assert_allclose(bound, np.sqrt(4 * abs(np.log(h))) * np.sqrt(h), rtol=1e-14)
+    dW = np.asarray(increments(jax.random.key(0), 0, (20000, 1), jnp.asarray(h), truncate=2.0))
+    assert np.abs(dW).max() <= bound + 1e-15
+    # 4.3σ: the clip hardly changes the variance.
+    assert abs(dW.var() / h - 1) < 0.05
 
 
 # ------------------------------------------------------- declarations

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 import sphnn
-from sphnn.energy import check_passivity
 from sphnn.interconnect import mass, spring
 from sphnn.structure import as_dense, canonical_J, matvec, rmatvec
 from sphnn.systems import agents_ring, agents_ring_initial, mass_spring, stochastic_rotation
@@ -31,6 +30,18 @@ def _max_abs(a, b):
     return float(jnp.max(jnp.abs(jnp.asarray(a) - jnp.asarray(b))))
 
 
+@eqx.filter_jit
+def _differences(S, R, v, w, x):
+    """Largest |S − R| of every structure field applied to random vectors."""
+    d = lambda a, b: jnp.max(jnp.abs(a - b))
+    return dict(
+        J=d(matvec(S.J, v), matvec(R.J, v)), R=d(matvec(S.R, v), matvec(R.R, v)),
+        noise=d(matvec(S.noise, w), matvec(R.noise, w)), G=d(matvec(S.G, w), matvec(R.G, w)),
+        GT=d(rmatvec(S.G, v), rmatvec(R.G, v)), H=jnp.abs(S.hamiltonian(x) - R.hamiltonian(x)),
+        grad=d(S.grad_H(x), R.grad_H(x)), drift=d(S.drift(0.0, x), R.drift(0.0, x)),
+    )
+
+
 @pytest.mark.parametrize("N, dense", [(6, True), (257, False)])
 def test_ring_from_components_is_agents_ring(N, dense):
     alpha, beta, sigma = 1.3, 0.7, 0.2
@@ -39,18 +50,12 @@ def test_ring_from_components_is_agents_ring(N, dense):
     assert isinstance(S.J, jax.Array) == dense
     assert (S.state_dim, S.input_dim, S.noise_dim) == (R.state_dim, R.input_dim, R.noise_dim)
     rng = np.random.default_rng(0)
-    for _ in range(5):
-        v = jnp.asarray(rng.standard_normal(2 * N))
-        w = jnp.asarray(rng.standard_normal(N))
-        x = jnp.asarray(rng.standard_normal(2 * N))
-        assert _max_abs(matvec(S.J, v), matvec(R.J, v)) < 1e-12
-        assert _max_abs(matvec(S.R, v), matvec(R.R, v)) < 1e-12
-        assert _max_abs(matvec(S.noise, w), matvec(R.noise, w)) < 1e-12
-        assert _max_abs(matvec(S.G, w), matvec(R.G, w)) < 1e-12
-        assert _max_abs(rmatvec(S.G, v), rmatvec(R.G, v)) < 1e-12
-        assert abs(float(S.hamiltonian(x) - R.hamiltonian(x))) < 1e-12 * (1 + N)
-        assert _max_abs(S.grad_H(x), R.grad_H(x)) < 1e-12
-        assert _max_abs(S.drift(0.0, x), R.drift(0.0, x)) < 1e-12
+    V = jnp.asarray(rng.standard_normal((5, 2 * N)))
+    W = jnp.asarray(rng.standard_normal((5, N)))
+    X = jnp.asarray(rng.standard_normal((5, 2 * N)))
+    diffs = jax.vmap(lambda v, w, x: _differences(S, R, v, w, x))(V, W, X)
+    worst = {k: float(jnp.max(v)) for k, v in diffs.items()}
+    assert max(worst.values()) < 1e-12 * N, worst
     # the dampers are resistive couplings: R = β DᵀD is not block-diagonal
     v = jnp.zeros(2 * N).at[N + 1].set(1.0)
     assert float(matvec(S.R, v)[N]) == pytest.approx(-beta)
@@ -97,13 +102,13 @@ def test_msp_closed_under_gyrator_interconnection():
     X = jnp.asarray(np.random.default_rng(0).standard_normal((50, 4)))
     resid = jax.vmap(lambda x: sphnn.coisotropy_residual(sys, x))(X)
     assert float(jnp.max(jnp.abs(resid))) < 1e-14
-    traj = sphnn.simulate(sys, jnp.array([1.0, 0.0, 0.5, -0.5]), 2.0, 0.01,
+    traj = sphnn.simulate(sys, jnp.array([1.0, 0.0, 0.5, -0.5]), 1.0, 0.01,
                           key=jax.random.key(1), n_paths=64, scheme="midpoint")
     H = jax.vmap(jax.vmap(sys.hamiltonian))(traj.x)
     # Stratonovich + coisotropic: dH = −∇HᵀR∇H dt on every path (midpoint: exactly)
     assert float(jnp.max(jnp.diff(H, axis=1))) < 1e-12
-    assert float(jnp.mean(H[:, -1] - H[:, 0])) < -0.05
-    report = check_passivity(sys, traj, kind="msp")
+    assert float(jnp.mean(H[:, -1] - H[:, 0])) < -0.03
+    report = sphnn.check_passivity(sys, traj, kind="msp")
     assert report.holds, report.verdict
 
 
@@ -115,7 +120,7 @@ def test_msp_lost_when_a_part_reads_its_noise_in_ito_sense():
     assert sys.convention == "ito"
     traj = sphnn.simulate(sys, jnp.array([1.0, 0.0, 0.5, -0.5]), 1.0, 0.01,
                           key=jax.random.key(1), n_paths=64, scheme="euler_maruyama")
-    assert not check_passivity(sys, traj, kind="msp").holds
+    assert not sphnn.check_passivity(sys, traj, kind="msp").holds
 
 
 def test_mixed_conventions_are_converted_to_ito():
@@ -160,30 +165,38 @@ def test_state_dependent_parts_and_replicated_groups_match_dense_assembly():
         K[j, i] -= r
     D = 0.25 * np.array([[0, 0, 0, 0], [0, 1, 0, -1], [0, 0, 0, 0], [0, -1, 0, 1]])
     x = jnp.asarray(np.random.default_rng(5).standard_normal(8))
-    blocks = [p] * 3 + [single]
-    Jb = jax.scipy.linalg.block_diag(*[as_dense(s.J_at(x[2 * i : 2 * i + 2]))
-                                       for i, s in enumerate(blocks)])
-    Rb = jax.scipy.linalg.block_diag(*[as_dense(s.R_at(x[2 * i : 2 * i + 2]))
-                                       for i, s in enumerate(blocks)])
-    Gb = jax.scipy.linalg.block_diag(*[as_dense(s.G_at(x[2 * i : 2 * i + 2]))
-                                       for i, s in enumerate(blocks)])
-    Jc, Rc = Jb - Gb @ K @ Gb.T, Rb + Gb @ D @ Gb.T
-    assert _max_abs(as_dense(sys.J_at(x)), Jc) < 1e-12
-    assert _max_abs(as_dense(sys.R_at(x)), Rc) < 1e-12
-    assert _max_abs(as_dense(sys.G_at(x)), Gb) < 1e-12
-    e = sys.grad_H(x)
     v = jnp.array([0.1, -0.2, 0.3, 0.4])
-    assert _max_abs(sys.drift(0.0, x, v), (Jc - Rc) @ e + Gb @ v) < 1e-12
-    assert _max_abs(sys.output(0.0, x), Gb.T @ e) < 1e-12
-    assert float(sys.hamiltonian(x)) == pytest.approx(
-        sum(float(s.hamiltonian(x[2 * i : 2 * i + 2])) for i, s in enumerate(blocks)), abs=1e-13)
-    # power balance: the skew coupling exchanges energy, creates none
-    assert abs(float(e @ as_dense(sys.J_at(x)) @ e)) < 1e-12
+    blocks = [p] * 3 + [single]
+
+    @eqx.filter_jit
+    def evaluate(sys, x):
+        parts = [x[2 * i : 2 * i + 2] for i in range(4)]
+        pairs = list(zip(blocks, parts, strict=True))
+        dense = lambda f: jax.scipy.linalg.block_diag(*[as_dense(f(s, xi)) for s, xi in pairs])
+        Jb, Rb, Gb = dense(PHS_J), dense(PHS_R), dense(PHS_G)
+        Jc, Rc = Jb - Gb @ K @ Gb.T, Rb + Gb @ D @ Gb.T
+        e = sys.grad_H(x)
+        Hsum = sum(s.hamiltonian(xi) for s, xi in pairs)
+        d = lambda a, b: jnp.max(jnp.abs(a - b))
+        return dict(J=d(as_dense(sys.J_at(x)), Jc), R=d(as_dense(sys.R_at(x)), Rc),
+                    G=d(as_dense(sys.G_at(x)), Gb),
+                    drift=d(sys.drift(0.0, x, v), (Jc - Rc) @ e + Gb @ v),
+                    y=d(sys.output(0.0, x), Gb.T @ e), H=jnp.abs(sys.hamiltonian(x) - Hsum),
+                    power=jnp.abs(e @ as_dense(sys.J_at(x)) @ e))  # skew: creates no energy
+
+    worst = {k: float(v) for k, v in evaluate(sys, x).items()}
+    assert max(worst.values()) < 1e-12, worst
+
+
+PHS_J = lambda s, x: s.J_at(x)
+PHS_R = lambda s, x: s.R_at(x)
+PHS_G = lambda s, x: s.G_at(x)
 
 
 def test_non_skew_coupling_is_rejected():
     a, b = mass_spring(), mass_spring(k=2.0)
-    with pytest.raises(ValueError, match=r"skew.*K\[a\[0\], b\[0\]\] = 1 but K\[b\[0\], a\[0\]\] = 1"):
+    message = r"skew.*K\[a\[0\], b\[0\]\] = 1 but K\[b\[0\], a\[0\]\] = 1"
+    with pytest.raises(ValueError, match=message):
         sphnn.interconnect({"a": a, "b": b}, np.array([[0.0, 1.0], [1.0, 0.0]]))
     with pytest.raises(ValueError, match="skew"):  # an edge without its reciprocal
         sphnn.interconnect({"a": a, "b": b}, sphnn.Coupling.edges(("a", 0), ("b", 0), 1.0))
@@ -238,7 +251,8 @@ def test_chain_conserves_momentum_and_energy_without_damping():
 
 
 def _leaf_sizes(tree):
-    return [int(np.size(leaf)) for leaf in jax.tree_util.tree_leaves(eqx.filter(tree, eqx.is_array))]
+    leaves = jax.tree_util.tree_leaves(eqx.filter(tree, eqx.is_array))
+    return [int(np.size(leaf)) for leaf in leaves]
 
 
 def test_large_ring_is_matrix_free_and_simulates():

@@ -29,7 +29,7 @@ def test_phnn_qp_loss_recovers_damping_and_rolls_out(damped_data):
     assert res.stopped == "completed"
     c_hat = -float(res.model.damping()[0, 0])
     assert abs(c_hat / 0.3 - 1) < 0.05, c_hat
-    assert res.history["val_loss"][-1] < 1e-3 * res.history["val_loss"][0]
+    assert res.history["val_loss"][-1] < 1e-4
     metrics = nn.evaluate(res.model, test, sys)
     assert metrics["t1"] == pytest.approx(30.0)
     assert metrics["state_mse"] < 1e-3, metrics["state_mse"]
@@ -145,23 +145,24 @@ def test_checkpoint_roundtrip_and_corruption(tmp_path, damped_data):
 def test_midpoint_step_newton_matches_fixed_point_and_conserves():
     hnn = nn.HNN(2, width=16, key=jax.random.key(0))
     x0 = jnp.array([0.8, -0.1])
-    a = nn.rollout_midpoint(hnn, x0, 0.0, 0.1, 20, solver="newton")
-    b = nn.rollout_midpoint(hnn, x0, 0.0, 0.1, 20, solver="fixed_point")
+    roll = eqx.filter_jit(nn.rollout_midpoint)
+    a = roll(hnn, x0, 0.0, 0.1, 20, solver="newton")
+    b = roll(hnn, x0, 0.0, 0.1, 20, solver="fixed_point")
     np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-10)
 
     # the implicit-function adjoint gives the same gradient as unrolling
     def total(m, solver):
         return jnp.sum(nn.rollout_midpoint(m, x0, 0.0, 0.1, 20, solver=solver) ** 2)
 
-    ga = eqx.filter_grad(lambda m: total(m, "newton"))(hnn)
-    gb = eqx.filter_grad(lambda m: total(m, "fixed_point"))(hnn)
+    ga = eqx.filter_jit(eqx.filter_grad(lambda m: total(m, "newton")))(hnn)
+    gb = eqx.filter_jit(eqx.filter_grad(lambda m: total(m, "fixed_point")))(hnn)
     la, lb = jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)
     assert max(float(jnp.max(jnp.abs(u - v))) for u, v in zip(la, lb, strict=True)) < 1e-7
 
     # implicit midpoint conserves a quadratic energy exactly: the true spring
     spring = nn.HNN(2, width=4)
     spring = eqx.tree_at(lambda m: m.H_net, spring, lambda x: 0.5 * jnp.sum(x**2))
-    xs = nn.rollout_midpoint(spring, x0, 0.0, 0.1, 200)
+    xs = roll(spring, x0, 0.0, 0.1, 200)
     H = 0.5 * jnp.sum(xs**2, -1)
     assert float(jnp.max(jnp.abs(H - H[0]))) < 1e-12
 
@@ -172,14 +173,14 @@ def test_ver_loss_trains_and_uses_energy(damped_data):
     model = nn.HNN(2, width=16, key=jax.random.key(0))
     loss = nn.ver_loss(1.0, period=2 * np.pi, n_rollouts=4)
     assert loss.window_steps(0.1) == 63
-    res = nn.fit(model, data, loss, steps=300, batch_size=256, lr=3e-3, eval_every=100,
+    res = nn.fit(model, data, loss, steps=400, batch_size=256, lr=1e-2, eval_every=100,
                  progress=False)
-    h = res.history["train_loss"]
-    assert np.isfinite(h).all() and h[-1] < 0.2 * h[0]
+    h = res.history["train_loss"]  # the last chunk has the rollout at full weight
+    assert np.isfinite(h).all() and h[-1] < 0.02
     # energy shape: the learned H matches the true one up to a constant
-    x = data.x[0]
+    x = data.x[:, ::10].reshape(-1, 2)  # energies differ between trajectories
     Hh = jax.vmap(res.model.hamiltonian)(x)
-    Ht = data.energy[0]
+    Ht = data.energy[:, ::10].reshape(-1)
     assert float(jnp.std((Hh - Hh.mean()) - (Ht - Ht.mean()))) < 0.1 * float(jnp.std(Ht))
     # it needs energies
     no_energy = nn.Dataset(data.t, data.x, data.dx)

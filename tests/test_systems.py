@@ -16,12 +16,19 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 import pytest
-from scipy.linalg import expm
+from scipy.linalg import expm, solve_continuous_lyapunov
 
 import sphnn
 from sphnn import systems
-from sphnn.systems import (agents_ring, agents_ring_initial, arm_geometry, duffing, mass_spring,
-                           robot_arm, stochastic_rotation)
+from sphnn.systems import (
+    agents_ring,
+    agents_ring_initial,
+    arm_geometry,
+    duffing,
+    mass_spring,
+    robot_arm,
+    stochastic_rotation,
+)
 
 
 def van_loan(A, SS, t):
@@ -56,8 +63,9 @@ def test_mass_spring_energy_mean_matches_closed_form():
         se = H[:, i].std() / np.sqrt(P)
         assert abs(em - exact) < 0.3 * se, (t, em, exact, se)
         assert abs(H[:, i].mean() - exact) < 4 * se, (t, H[:, i].mean(), exact, se)
-    # Sanity of the closed form: at t = 0.5 no stationary value yet, but below H(x0).
-    assert 0.5 * np.trace(van_loan(A, SS, 1e-9)) < 1e-9
+    # The Van Loan integral tends to the stationary covariance, AP + PAᵀ + SSᵀ = 0.
+    np.testing.assert_allclose(van_loan(A, SS, 100.0), solve_continuous_lyapunov(A, -SS),
+                               atol=1e-10)
 
 
 def test_mass_spring_equations():
@@ -183,39 +191,38 @@ def test_robot_arm_mass_matrix_symmetric_positive_definite():
 
 
 def test_robot_arm_hamiltonian_is_rigid_rod_energy():
-    # Kinetic energy ½ Σ_i (m_i/l_i) ∫₀^{l_i} |v(s)|² ds of points along each rod,
+    # Kinetic energy ½ Σ_i (m_i/l_i) ∫₀^{l_i} |v(s)|² ds of the points of each rod,
     # by 3-point Gauss–Legendre (exact: the integrand is quadratic in s), and
-    # the gravity and spring potential, against H(q, p = M(q) q̇).
+    # the gravity and spring potential, in NumPy, against H(q, p = M(q) q̇).
     masses, lengths, g = np.array([1.0, 2.0, 0.5]), np.array([1.0, 0.7, 1.3]), 9.81
     stiffness = np.array([4.0, 2.0, 1.0])  # the default
     sys = robot_arm(masses=masses, lengths=lengths, gravity=g)
     _, mass_matrix, _ = arm_geometry(3, masses, lengths)
     nodes, weights = np.polynomial.legendre.leggauss(3)
-    s = 0.5 * lengths[:, None] * (nodes[None] + 1)  # (rod, node) arc length
-    w = 0.5 * lengths[:, None] * weights[None]  # quadrature weights on [0, l_i]
-    density = (masses / lengths)[:, None]
 
-    def points(q):  # (rod, node, 2): forward kinematics written out here
-        theta = jnp.cumsum(q)
-        e = jnp.stack([jnp.cos(theta), jnp.sin(theta)], axis=1)
-        joints = jnp.cumsum(lengths[:, None] * e, axis=0) - lengths[:, None] * e
-        return joints[:, None, :] + s[..., None] * e[:, None, :]
-
-    @jax.jit
-    @jax.vmap
-    def check(q, qdot):
-        r, v = jax.jvp(points, (q,), (qdot,))
-        kinetic = 0.5 * jnp.sum(density * w * jnp.sum(v**2, -1))
-        potential = g * jnp.sum(density * w * r[..., 1]) + 0.5 * jnp.sum(stiffness * q**2)
-        x = jnp.concatenate([q, mass_matrix(q) @ qdot])
-        return sys.hamiltonian(x), kinetic + potential, sys.drift(0.0, x)[:3]
+    def energy(q, qdot):
+        theta, omega = np.cumsum(q), np.cumsum(qdot)  # absolute angles and their rates
+        e = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+        e_perp = np.stack([-np.sin(theta), np.cos(theta)], axis=1)
+        kinetic = potential = 0.0
+        for i in range(3):
+            joint = np.sum(lengths[:i, None] * e[:i], axis=0)
+            joint_v = np.sum((lengths[:i] * omega[:i])[:, None] * e_perp[:i], axis=0)
+            for node, w in zip(nodes, weights, strict=True):
+                s = 0.5 * lengths[i] * (node + 1)
+                dm = masses[i] / lengths[i] * 0.5 * lengths[i] * w  # mass of the node's share
+                v = joint_v + s * omega[i] * e_perp[i]
+                kinetic += 0.5 * dm * v @ v
+                potential += g * dm * (joint + s * e[i])[1]
+        return kinetic + potential + 0.5 * np.sum(stiffness * q**2)
 
     rng = np.random.default_rng(1)
-    q, qdot = rng.uniform(-2, 2, (4, 3)), rng.standard_normal((4, 3))
-    H, energy, qdot_back = check(q, qdot)
-    np.testing.assert_allclose(H, energy, rtol=1e-12)
-    # q̇ = ∂H/∂p recovers the joint velocities.
-    np.testing.assert_allclose(qdot_back, qdot, rtol=1e-10)
+    for _ in range(3):
+        q, qdot = rng.uniform(-2, 2, 3), rng.standard_normal(3)
+        x = jnp.concatenate([jnp.asarray(q), mass_matrix(jnp.asarray(q)) @ qdot])
+        np.testing.assert_allclose(sys.hamiltonian(x), energy(q, qdot), rtol=1e-12)
+        # q̇ = ∂H/∂p recovers the joint velocities.
+        np.testing.assert_allclose(sys.grad_H(x)[3:], qdot, rtol=1e-10)
 
 
 def test_robot_arm_ports_and_damping():
@@ -266,7 +273,7 @@ def test_stochastic_rotation_mean_decays():
     xT = np.asarray(tr.x[:, -1])
     expected = np.exp(-0.5 * c**2 * T) * expm(np.asarray(sphnn.canonical_J(1)) * T) @ x0
     assert np.all(np.abs(xT.mean(0) - expected) < 4 * xT.std(0) / np.sqrt(P))
-    assert abs(coisotropy := float(jnp.max(jnp.abs(sphnn.coisotropy_residual(sys, x0))))) < 1e-15
+    assert float(jnp.max(jnp.abs(sphnn.coisotropy_residual(sys, jnp.asarray(x0))))) < 1e-15
 
 
 # --------------------------------------------------------------- registry
@@ -295,5 +302,6 @@ def test_unknown_system():
 
 
 def test_unknown_parameter():
-    with pytest.raises(ValueError, match=r"unknown parameter\(s\) \['mass'\] for system 'mass_spring'"):
+    with pytest.raises(ValueError,
+                       match=r"unknown parameter\(s\) \['mass'\] for system 'mass_spring'"):
         systems.get("mass_spring", mass=2.0)

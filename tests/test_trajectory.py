@@ -101,6 +101,21 @@ def test_load_not_a_zip(tmp_path):
         Trajectory.load(path)
 
 
+def test_load_bare_npy_under_npz_name(tmp_path):
+    path = tmp_path / "array.npz"
+    with open(path, "wb") as f:
+        np.save(f, np.zeros(3))
+    with pytest.raises(ValueError, match="a single array, not an .npz archive"):
+        Trajectory.load(path)
+
+
+def test_load_meta_not_json(tmp_path):
+    path = tmp_path / "badmeta.npz"
+    np.savez(path, t=np.arange(2.0), x=np.zeros((1, 2, 1)), meta=np.asarray("{not json"))
+    with pytest.raises(ValueError, match="meta is not JSON"):
+        Trajectory.load(path)
+
+
 def test_load_missing_arrays(tmp_path):
     path = tmp_path / "partial.npz"
     np.savez(path, x=np.zeros((1, 2, 1)))

@@ -21,7 +21,14 @@ from . import calculus, schemes, systems  # noqa: E402
 from .calculus import coisotropy_residual, generator, ito_correction  # noqa: E402
 from .energy import Ledger, PassivityReport, check_passivity, energy_ledger  # noqa: E402
 from .interconnect import (  # noqa: E402
-    Coupling, DiracStructure, ImplicitDiracError, compose, damper, feedback, gyrator, interconnect,
+    Coupling,
+    DiracStructure,
+    ImplicitDiracError,
+    compose,
+    damper,
+    feedback,
+    gyrator,
+    interconnect,
     replicate,
 )
 from .simulate import SimulationError, simulate  # noqa: E402

@@ -168,5 +168,93 @@ def reproduce(
     out.print(f"index: {index}")
 
 
+
+@app.command()
+@user_errors
+def passivity(
+    file: Path = typer.Argument(..., help="a trajectory .npz written by `sphnn simulate`"),
+    kind: str = typer.Option("weak", "--kind", help="strong, weak, msp or discrete"),
+    confidence: float = typer.Option(0.99, "--confidence", help="level of the Monte Carlo bands"),
+    x64: bool = typer.Option(True, "--x64/--x32", help="analyse in float64 (default)"),
+):
+    """Check passivity of saved paths; prints a JSON verdict (system rebuilt from the meta)."""
+    from . import enable_x64
+    from .energy import check_passivity_file
+
+    enable_x64(x64)
+    report = check_passivity_file(file, kind=kind, confidence=confidence)
+    print(report.to_json())
+
+def _train_help() -> str:
+    from .nn.cli_commands import defaults_help
+
+    return ("Train a port-Hamiltonian network on data generated from a reference system "
+            "(--system) or on your trajectories (--data .npz/.csv), evaluate it on test "
+            "trajectories, and write OUT (checkpoint, history, metrics). Data defaults: "
+            + defaults_help() + ".")
+
+
+@app.command(help=_train_help())
+@user_errors
+def train(
+    system: str = typer.Option(None, "--system", help="a name from `sphnn systems`"),
+    set_: list[str] = typer.Option(None, "--set", help="system parameter k=v (repeatable)"),
+    data: Path = typer.Option(None, "--data", help="your trajectories (.npz or .csv)"),
+    model: str = typer.Option("phnn", "--model", help="phnn, sphnn, mlp or hnn"),
+    loss: str = typer.Option("qp", "--loss", help="qp, dd (drift-diffusion), ver, rk4 or nll"),
+    steps: int = typer.Option(2000, "--steps", help="optimiser steps"),
+    seed: int = typer.Option(0, "--seed", help="seed for data, initialisation and batches"),
+    out_dir: Path = typer.Option(..., "--out", help="output folder"),
+    n_traj: int = typer.Option(None, "--n-traj", help="training+validation trajectories"),
+    n_test: int = typer.Option(None, "--n-test", help="test trajectories"),
+    t1: float = typer.Option(None, "--t1", help="final time of each trajectory"),
+    dt: float = typer.Option(None, "--dt", help="sampling interval"),
+    batch_size: int = typer.Option(256, "--batch-size", help="minibatch size"),
+    lr: float = typer.Option(3e-3, "--lr", help="peak learning rate (cosine decay)"),
+    width: int = typer.Option(64, "--width", help="hidden width of the networks"),
+    lam: float = typer.Option(100.0, "--lam", help="λ of the drift-diffusion loss"),
+    alpha: float = typer.Option(1e-5, "--alpha", help="α (ℓ1 on Σ) of the drift-diffusion loss"),
+    lam_e: float = typer.Option(1.0, "--lam-e", help="λ_E of the VER loss"),
+    centred: bool = typer.Option(False, "--centred", help="centred drift-diffusion variant"),
+    coisotropic: bool = typer.Option(False, "--coisotropic", help="sphnn: project Σ"),
+    x64: bool = typer.Option(False, "--x64", help="train in float64"),
+    force: bool = typer.Option(False, "--force", help="overwrite a non-empty output folder"),
+):
+    from .nn.cli_commands import metrics_rows
+    from .nn.cli_commands import train as run_train
+
+    metrics = run_train(
+        out=out_dir, system=system, settings=parse_settings(set_), data_file=data, model=model,
+        loss=loss, steps=steps, seed=seed, n_traj=n_traj, n_test=n_test, t1=t1, dt=dt,
+        batch_size=batch_size, lr=lr, width=width, lam=lam, alpha=alpha, lam_E=lam_e,
+        centred=centred, coisotropic=coisotropic, x64=x64, overwrite=force,
+        progress=console.is_terminal, log=console.print,
+    )
+    _metrics_table(f"test metrics ({out_dir})", metrics_rows(metrics))
+
+
+@app.command()
+@user_errors
+def evaluate(directory: Path = typer.Argument(..., help="a folder written by `sphnn train`")):
+    """Evaluate a trained model on its test trajectories and print the metrics table."""
+    from .nn.cli_commands import evaluate_dir, metrics_rows
+    from .nn.train import CheckpointError
+
+    try:
+        metrics = evaluate_dir(directory, log=console.print)
+    except CheckpointError as err:
+        raise ValueError(str(err)) from None
+    _metrics_table(f"test metrics ({directory})", metrics_rows(metrics))
+
+
+def _metrics_table(title, rows):
+    table = Table(title=title)
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for name, value in rows:
+        table.add_row(name, value)
+    out.print(table)
+
+
 def main():  # pragma: no cover
     app()

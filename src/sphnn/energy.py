@@ -190,7 +190,8 @@ def _left_point(sys, t, x, u, dW):
         Rx = sys.R_at(xk)
         dis = -jnp.vdot(e, matvec(Rx, e)) if Rx is not None else jnp.zeros((), xk.dtype)
         sup = jnp.vdot(sys.output(tk, xk), uk) if sys.input_dim else jnp.zeros((), xk.dtype)
-        inj = energy_injection(sys, tk, xk, uk) if sys.noise_dim else jnp.zeros((), xk.dtype)
+        inj = (energy_injection(sys, tk, xk, uk) if (sys.noise_dim or sys.extra_drift is not None)
+               else jnp.zeros((), xk.dtype))
         mart = (jnp.vdot(e, sys.noise_increment(tk, xk, dwk, uk)) if dwk is not None
                 else jnp.zeros((), xk.dtype))
         return dis, sup, inj, mart
@@ -338,19 +339,23 @@ def _g(v, digits=3):
     return f"{float(v):.{digits}g}"
 
 
-def _band(values, z):
-    """Path mean, its standard error and the band, over axis 0."""
+def _band(values, z, deterministic=False):
+    """Path mean, its standard error and the band, over axis 0 (a deterministic
+    system has no Monte Carlo error, even with one path)."""
     v = np.asarray(values, dtype=float)
     P = v.shape[0]
     mean = v.mean(axis=0)
-    se = v.std(axis=0, ddof=1) / np.sqrt(P) if P > 1 else np.full_like(mean, np.inf)
+    if deterministic:
+        se = np.zeros_like(mean)
+    else:
+        se = v.std(axis=0, ddof=1) / np.sqrt(P) if P > 1 else np.full_like(mean, np.inf)
     return mean, se, mean - z * se, mean + z * se
 
 
-def _mean_test(t, excess, residual, z, atol):
+def _mean_test(t, excess, residual, z, atol, deterministic=False):
     """Band test of ``E[excess_t] ≤ 0`` up to the allowance ``|E residual_t| + atol``,
     over the times ``t > t_0``. Returns a dict of results."""
-    mean, se, lo, hi = _band(excess, z)
+    mean, se, lo, hi = _band(excess, z, deterministic)
     allow = np.abs(np.asarray(residual, float).mean(axis=0)) + atol
     sl = slice(1, None)
     lo_m, hi_m, mean_m = (lo - allow)[sl], (hi - allow)[sl], mean[sl]
@@ -448,7 +453,7 @@ def _weak(ctx: _Context) -> PassivityReport:
     L = ctx.ledger
     supply = np.asarray(port_supply(ctx.sys, ctx.traj, L), float)
     excess = np.asarray(L.stored, float) - supply
-    r = _mean_test(L.t, excess, L.residual, ctx.z, ctx.atol)
+    r = _mean_test(L.t, excess, L.residual, ctx.z, ctx.atol, not ctx.sys.noise_dim)
     P = excess.shape[0]
     details = _mean_details(r, P, ctx, L)
     holds = r["holds"]
@@ -514,7 +519,7 @@ def _msp(ctx: _Context) -> PassivityReport:
     drift_ok = drift_max <= rate_tol
     # empirical: V_t = H(X_t) − ∫uᵀy ds, E V_t ≤ E V_0 (Itô ds supply)
     V = np.asarray(L.stored, float) - np.asarray(L.supplied, float)
-    r = _mean_test(L.t, V, L.residual, ctx.z, ctx.atol)
+    r = _mean_test(L.t, V, L.residual, ctx.z, ctx.atol, not sys.noise_dim)
     emp_ok = r["holds"]
     conditions = {
         "R ⪰ 0 on the visited states": r_ok,
@@ -595,7 +600,8 @@ def _structural(sys, t, x, u):
         b = sys.drift(tk, xk, uk)
         LH = L_H(tk, xk, uk)
         trace = LH - jnp.vdot(e, b)
-        inj = energy_injection(sys, tk, xk, uk) if M else jnp.zeros((), xk.dtype)
+        inj = (energy_injection(sys, tk, xk, uk) if (M or sys.extra_drift is not None)
+               else jnp.zeros((), xk.dtype))
         sup = jnp.vdot(sys.output(tk, xk), uk) if sys.input_dim else jnp.zeros((), xk.dtype)
         out = dict(r_min_eig=r_min, r_scale=r_scale, trace=trace, injection=inj,
                    correction=inj - trace, drift_V=LH - sup)
@@ -641,7 +647,7 @@ def _discrete(ctx: _Context) -> PassivityReport:
     d = np.diff(np.asarray(L.stored, float) - supply, axis=1)  # ΔH^k − h (y^k)ᵀu^k
     res = np.diff(np.asarray(L.residual, float), axis=1)
     P = d.shape[0]
-    mean, se, lo, hi = _band(d, ctx.z)
+    mean, se, lo, hi = _band(d, ctx.z, not ctx.sys.noise_dim)
     allow = np.abs(res.mean(axis=0)) + ctx.atol
     violated = (lo - allow) > 0
     holds = False if violated.any() else (True if np.all(hi - allow <= 0) else None)

@@ -53,7 +53,7 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array
 
 from .structure import PHS, _evaluate, _is_constant, as_dense, matvec, rmatvec
 
@@ -234,7 +234,8 @@ class _SparseMap(eqx.Module):
         if len(offs) <= 16 and len(offs) * self.size <= 4 * nnz + 64:
             V = np.zeros((len(offs), self.size))
             np.add.at(V, (inverse, rows), vals)
-            self.mode, self.offsets, self.values = "dia", tuple(int(d) for d in offs), jnp.asarray(V)
+            self.mode, self.values = "dia", jnp.asarray(V)
+            self.offsets = tuple(int(d) for d in offs)
             return
         self.mode = "segment"
         self.values = jnp.asarray(vals)
@@ -1112,6 +1113,7 @@ class DiracStructure(eqx.Module):
             report = ImplicitReport(constraints, free, labels_in, [labels_out[i] for i in keep])
             raise ImplicitDiracError(report)
         T = np.linalg.pinv(A, rcond=tol) @ B  # z = −T k
+        T[np.abs(T) < tol * max(1.0, float(np.abs(T).max(initial=0.0)))] = 0.0  # rounding noise
         xdot = T[:nS]  # ẋ = −f_S = T_S k
         Nss, G, Sig = xdot[:, :nS], xdot[:, nS : nS + nC], xdot[:, nS + nC :]
         Y = -T[nS + nR : nS + nR + nC]

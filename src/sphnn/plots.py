@@ -31,9 +31,15 @@ def phase_portrait(traj, path, *, n_show: int = 20, mean: bool = True, coords=(0
 
 
 def energy_vs_time(t, series: dict, path, *, bands: dict | None = None,
-                   ylabel: str = "energy H", title: str = "energy vs time") -> Path:
-    """Curves ``series[label] = values(t)`` with optional ``bands[label] = (lo, hi)``."""
-    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+                   ylabel: str = "energy H", title: str = "energy vs time",
+                   symlog: float | None = None, zero_line: bool = False) -> Path:
+    """Curves ``series[label] = values(t)`` with optional ``bands[label] = (lo, hi)``;
+    ``symlog`` sets a symmetric-log y axis with that linear threshold."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), constrained_layout=True)
+    if zero_line:
+        ax.axhline(0.0, color="0.4", lw=0.8, ls="--")
+    if symlog:
+        ax.set_yscale("symlog", linthresh=symlog)
     for label, values in series.items():
         (line,) = ax.plot(t, np.asarray(values), label=label)
         if bands and label in bands:
@@ -55,9 +61,11 @@ def _save(fig, path) -> Path:
 
 
 def paths_vs_time(t, paths, path, *, ylabel: str, title: str, labels=None,
-                  styles=None) -> Path:
+                  styles=None, zero_line: bool = False) -> Path:
     """Several curves over time (``paths`` is ``(k, T)``)."""
-    fig, ax = plt.subplots(figsize=(6, 3.6), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(6.4, 3.8), constrained_layout=True)
+    if zero_line:
+        ax.axhline(0.0, color="0.4", lw=0.8, ls="--")
     for k, y in enumerate(np.asarray(paths)):
         label = labels[k] if labels else f"path {k + 1}"
         ax.plot(t, y, lw=1, label=label, **((styles or {}).get(label, {})))
@@ -80,4 +88,15 @@ def covariance_comparison(estimated, exact, path, *, title: str) -> Path:
         ax.set_ylabel("state index")
     fig.colorbar(im, ax=axes, shrink=0.8, label="covariance")
     fig.suptitle(title)
+    return _save(fig, path)
+
+
+def bars(labels, values, path, *, ylabel: str, title: str) -> Path:
+    """A labelled bar chart."""
+    fig, ax = plt.subplots(figsize=(6.4, 3.8), constrained_layout=True)
+    ax.bar(range(len(values)), values, color="tab:blue")
+    ax.set_xticks(range(len(values)), labels, rotation=20, ha="right")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.set_ylim(0, max(1.0, max(values) * 1.1))
     return _save(fig, path)

@@ -368,6 +368,17 @@ class PHS(eqx.Module):
     def _shifted(self, sign: float, mask: np.ndarray, convention: Convention) -> PHS:
         if self.base_noise_dim == 0 or _is_constant(self.noise) or self.convention == convention:
             return self._replace(convention=convention)
+        if self.control_noise and self.input_dim and self.correlation is not None:
+            # The moved correction would contain C_kl (DΣ_k)(ε_C G u)_l, a function
+            # of the input, but extra_drift sees x only: refuse rather than freeze u.
+            ctrl = slice(1 if self.structure_noise else 0,
+                         (1 if self.structure_noise else 0) + self.input_dim)
+            if bool(jnp.any(self.correlation[mask][:, ctrl] != 0)):
+                raise ValueError(
+                    "cannot convert: Σ is correlated with the control drivers, so the "
+                    "Itô–Stratonovich correction depends on u; keep the system in its "
+                    "convention (drift() already includes the correction)"
+                )
         old, extra = self, self.extra_drift
 
         def new_extra(x):
@@ -476,13 +487,14 @@ _DENSE_LIMIT = 512  # above this, structure is checked with random probes
 
 
 def _quadratic_forms(M, n, k=8):
-    """Random bilinear forms ``(uᵀMv, vᵀMu, vᵀMv, |u||v|)`` for large operators."""
+    """Random forms ``(uᵀMv, vᵀMu, vᵀMv/|v|², |u||v|)`` for large operators
+    (``vᵀMv/|v|²`` is a Rayleigh quotient, ≥ λ_min: a negative one proves M not PSD)."""
     rng = np.random.default_rng(1)
     U = jnp.asarray(rng.standard_normal((k, n)))
     V = jnp.asarray(rng.standard_normal((k, n)))
     MV = jax.vmap(lambda v: matvec(M, v))(V)
     MU = jax.vmap(lambda u: matvec(M, u))(U)
-    return (jnp.sum(U * MV, 1), jnp.sum(V * MU, 1), jnp.sum(V * MV, 1),
+    return (jnp.sum(U * MV, 1), jnp.sum(V * MU, 1), jnp.sum(V * MV, 1) / jnp.sum(V * V, 1),
             jnp.linalg.norm(U, axis=1) * jnp.linalg.norm(V, axis=1), MV)
 
 
@@ -510,10 +522,10 @@ def _check_psd(R, x, tol):
         scale = max(1.0, float(jnp.max(jnp.abs(A))))
         min_eig = float(jnp.min(jnp.linalg.eigvalsh(0.5 * (A + A.T)))) if n else 0.0
     else:
-        uMv, vMu, vMv, norms, MV = _quadratic_forms(R, n)
+        uMv, vMu, rayleigh, norms, MV = _quadratic_forms(R, n)
         asym = float(jnp.max(jnp.abs(uMv - vMu) / norms))
         scale = max(1.0, float(jnp.max(jnp.abs(MV))))
-        min_eig = float(jnp.min(vMv / norms))  # Rayleigh quotients: a necessary check
+        min_eig = float(jnp.min(rayleigh))  # ≥ λ_min: a necessary check
     if asym > tol * scale:
         raise ValueError(
             f"R must be symmetric: max|R − Rᵀ| = {asym:.3g} at x = {_fmt(x)}"

@@ -111,14 +111,20 @@ class Trajectory(eqx.Module):
         if not path.exists():
             raise FileNotFoundError(f"no trajectory file at {path}")
         try:
-            with np.load(path, allow_pickle=False) as data:
+            data = np.load(path, allow_pickle=False)
+            if not isinstance(data, np.lib.npyio.NpzFile):  # a bare .npy under a .npz name
+                raise ValueError("a single array, not an .npz archive")
+            with data:
                 contents = {k: data[k] for k in data.files}
         except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
             raise ValueError(f"{path} is not a readable sphnn trajectory (.npz): {err}") from err
         for key in ("t", "x", "meta"):
             if key not in contents:
                 raise ValueError(f"{path} is not a sphnn trajectory: missing array {key!r}")
-        meta = json.loads(str(contents.pop("meta")))
+        try:
+            meta = json.loads(str(contents.pop("meta")))
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{path} is not a sphnn trajectory: meta is not JSON ({err})") from err
         balance = {
             k.removeprefix("balance__"): contents.pop(k)
             for k in list(contents)

@@ -327,7 +327,9 @@ class Batch(eqx.Module):
 
     ``t, x, dt (B,), x_next, dx (B, n)``, the true ``energy (B,)`` and, for
     rollout losses, windows ``(K, L+1, n)`` of consecutive states starting at
-    the first ``K`` samples, with their start times ``window_t (K,)``."""
+    the first ``K`` samples, with their start times ``window_t (K,)``;
+    ``progress`` is the fraction of training done (1 for validation), which
+    lets a loss ramp a term in (e.g. the VER rollout)."""
 
     t: Float[Array, " B"]
     x: Float[Array, "B n"]
@@ -337,6 +339,7 @@ class Batch(eqx.Module):
     energy: Float[Array, " B"] | None = None
     window: Float[Array, "K L n"] | None = None
     window_t: Float[Array, " K"] | None = None
+    progress: Float[Array, ""] | float = 1.0
 
 
 def sample_indices(data: Dataset, window: int = 0) -> tuple[Int[Array, " S"], Int[Array, " S"]]:
@@ -351,7 +354,8 @@ def sample_indices(data: Dataset, window: int = 0) -> tuple[Int[Array, " S"], In
     return jnp.asarray(i.ravel()), jnp.asarray(k.ravel())
 
 
-def make_batch(data: Dataset, i, k, window: int = 0, n_windows: int = 0) -> Batch:
+def make_batch(data: Dataset, i, k, window: int = 0, n_windows: int = 0,
+               progress=1.0) -> Batch:
     """Gather the batch at trajectory indices ``i`` and time indices ``k``
     (traceable: use inside ``jit``)."""
     t = data.t[i, k]
@@ -366,7 +370,7 @@ def make_batch(data: Dataset, i, k, window: int = 0, n_windows: int = 0) -> Batc
         t=t, x=data.x[i, k], x_next=data.x[i, k + 1], dt=dt,
         dx=None if data.dx is None else data.dx[i, k],
         energy=None if data.energy is None else data.energy[i, k],
-        window=win, window_t=win_t,
+        window=win, window_t=win_t, progress=progress,
     )
 
 

@@ -188,7 +188,8 @@ def rollout_midpoint(model, x0, t0, h, steps: int, *, solver: str = "newton"):
 
 
 def ver_loss(lam_E: float = 1.0, *, period: float = 2 * jnp.pi, n_rollouts: int = 4,
-             rollout_weight: float = 1.0, solver: str = "newton") -> Loss:
+             rollout_weight: float = 1.0, rollout_warmup: float = 0.2,
+             solver: str = "newton") -> Loss:
     """The VER objective (paper §5, third loss)::
 
         L_VER = L_vf + λ_E L_E + L_roll
@@ -202,6 +203,14 @@ def ver_loss(lam_E: float = 1.0, *, period: float = 2 * jnp.pi, n_rollouts: int 
     per batch. The paper writes ``f_θ = J∇H_θ`` (an HNN); here ``f_θ`` is the
     model's own vector field (with damping and force for a PHNN). Models
     without a Hamiltonian (:class:`MLPField`) skip ``L_E``.
+
+    ``rollout_warmup``: the weight of ``L_roll`` ramps linearly from 0 to
+    ``rollout_weight`` over this fraction of training (``batch.progress``;
+    validation uses the full weight). From a random network the one-period
+    rollout is a phase-matching problem with a long plateau (measured: a
+    16-wide HNN on the unit spring stays at L_VER ≈ 2.4 for 1500 Adam steps
+    without the ramp); with it the vector-field and energy terms first shape
+    ``H_θ`` and the rollout term then refines it.
     The implicit step is solved by Newton's method with the implicit-function
     adjoint (:func:`midpoint_step`); ``solver="fixed_point"`` is the cheaper
     alternative."""
@@ -217,12 +226,14 @@ def ver_loss(lam_E: float = 1.0, *, period: float = 2 * jnp.pi, n_rollouts: int 
             total = total + lam_E * jnp.mean(e**2)
         if rollout_weight:
             win = _need(batch, "window", "ver_loss")
+            weight = rollout_weight * (jnp.clip(batch.progress / rollout_warmup, 0.0, 1.0)
+                                       if rollout_warmup > 0 else 1.0)
             steps = win.shape[1] - 1
             h_step = batch.dt[: win.shape[0]]
             pred = jax.vmap(lambda x0, t0, hh: rollout_midpoint(model, x0, t0, hh, steps,
                                                                 solver=solver))(
                 win[:, 0], batch.window_t, h_step)
-            total = total + rollout_weight * jnp.mean(jnp.sum((pred - win) ** 2, -1))
+            total = total + weight * jnp.mean(jnp.sum((pred - win) ** 2, -1))
         return total
 
     needs = {"dx"} | ({"energy"} if lam_E else set())

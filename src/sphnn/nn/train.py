@@ -183,20 +183,21 @@ def fit(
     def loss_of(p, batch, fn=loss):
         return fn(eqx.combine(p, static), batch)
 
-    def get_batch(key):
+    def get_batch(key, step):
         if full_batch:
             sel = jnp.arange(n_samples)
             if loss.n_windows and not lbfgs:  # a different set of windows each step
                 sel = jax.random.permutation(key, n_samples)
         else:
             sel = jax.random.randint(key, (B,), 0, n_samples)
-        return make_batch(arrays, ii[sel], kk[sel], window, loss.n_windows)
+        return make_batch(arrays, ii[sel], kk[sel], window, loss.n_windows,
+                          progress=step / steps)
 
     @eqx.filter_jit
     def run_chunk(params, opt_state, key, step0, n):
         def one(carry, k):
-            p, s, bad = carry
-            batch = get_batch(jax.random.fold_in(key, k))
+            p, s, good, bad = carry
+            batch = get_batch(jax.random.fold_in(key, k), k)
             if lbfgs:
                 f = lambda q: loss_of(q, batch)
                 value, grads = optax.value_and_grad_from_state(f)(p, state=s)
@@ -206,16 +207,17 @@ def fit(
                 value, grads = jax.value_and_grad(loss_of)(p, batch)
                 updates, s_new = optimizer.update(grads, s, p)
             p_new = eqx.apply_updates(p, updates)
-            finite = jnp.isfinite(value) & _tree_finite(grads) & _tree_finite(p_new)
+            finite = jnp.isfinite(value) & _tree_finite(grads)
             ok = finite & ~bad
+            good = _select(ok, p, good)  # the last parameters with a finite loss
             p = _select(ok, p_new, p)
             s = _select(ok, s_new, s)
             bad = bad | ~finite
-            return (p, s, bad), jnp.where(finite, value, jnp.nan)
+            return (p, s, good, bad), jnp.where(finite, value, jnp.nan)
 
-        (params, opt_state, bad), values = jax.lax.scan(
-            one, (params, opt_state, jnp.array(False)), step0 + jnp.arange(n))
-        return params, opt_state, bad, values
+        (params, opt_state, good, bad), values = jax.lax.scan(
+            one, (params, opt_state, params, jnp.array(False)), step0 + jnp.arange(n))
+        return params, opt_state, good, bad, values
 
     val_eval = None
     if val_data is not None:
@@ -240,7 +242,7 @@ def fit(
     best_train = math.inf
     last_good = params
     stopped, message = "completed", f"completed {steps} steps"
-    stale = 0
+    stale, reference = 0, math.inf
     done = 0
     start = time.perf_counter()
     if checkpoint_dir is not None:
@@ -250,8 +252,8 @@ def fit(
     with bar:
         while done < steps:
             n = min(eval_every, steps - done)
-            new_params, new_state, bad, values = run_chunk(params, opt_state, key,
-                                                           jnp.asarray(done), n)
+            new_params, new_state, good, bad, values = run_chunk(params, opt_state, key,
+                                                                 jnp.asarray(done), n)
             values = np.asarray(values)
             bad = bool(bad)
             finite_vals = values[np.isfinite(values)]
@@ -260,7 +262,7 @@ def fit(
             if bad:
                 first = int(np.flatnonzero(~np.isfinite(values))[0])
                 done += first
-                last_good = params
+                params = last_good = good
                 stopped = "nan"
                 message = (f"stopped at step {done}: the loss or a gradient became NaN/Inf; "
                            f"kept the last good parameters")
@@ -290,11 +292,12 @@ def fit(
                     break
                 best_train = min(best_train, train)
             score = val if val_eval is not None else train
-            if math.isfinite(score) and score < best[0] * (1 - min_delta):
+            if math.isfinite(score) and score < best[0]:
                 best = (score, params, done)
-                stale = 0
                 if checkpoint_dir is not None:
                     save(checkpoint_dir, eqx.combine(params, static), config=config)
+            if math.isfinite(score) and score < reference * (1 - min_delta):
+                reference, stale = score, 0
             else:
                 stale += 1
                 if patience is not None and stale >= patience:
