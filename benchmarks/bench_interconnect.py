@@ -121,22 +121,28 @@ def bench_chain(args) -> dict:
         sfirst, swalls, x = timed(run, args.rounds)
         if not np.all(np.isfinite(np.asarray(x))):
             raise RuntimeError(f"chain N={N}: non-finite states")
-        best = min(swalls)
+        best, compile_s = min(swalls), timed.compile_s
         work = args.paths * args.steps
+        small = simulate_runner(sys, x0, args.small_paths, args.steps, args.dt, args.seed)
+        _, small_walls, _ = timed(small, args.rounds)
+        small_best = min(small_walls)
         rows.append({
             "N": N, "n": n,
             "assembly_best_s": min(walls), "assembly_first_s": first, "assembly_s": walls,
             "array_bytes": array_bytes(sys),
             "operators": {f: type(getattr(sys, f)).__name__ for f in ("J", "R", "noise")},
             "simulate_best_s": best, "simulate_s": swalls, "simulate_first_s": sfirst,
-            "compile_s": timed.compile_s,
+            "compile_s": compile_s,
             "path_steps_per_s": work / best,
             "ns_per_state_step": 1e9 * best / (work * n),
+            "small_paths": args.small_paths, "simulate_small_best_s": small_best,
+            "ns_per_state_step_small": 1e9 * small_best / (args.small_paths * args.steps * n),
         })
         r = rows[-1]
         print(f"N={N:>6}  assembly {min(walls) * 1e3:8.1f} ms  arrays {r['array_bytes']:>9} B"
               f"  simulate {best:7.3f} s  compile {r['compile_s']:6.2f} s"
-              f"  {r['ns_per_state_step']:6.2f} ns/(state·step)", flush=True)
+              f"  {r['ns_per_state_step']:6.2f} ns/(state·step)"
+              f" ({r['ns_per_state_step_small']:6.2f} with {args.small_paths} paths)", flush=True)
     growth = {}
     for a, b in zip(rows[:-1], rows[1:], strict=True):
         f = b["N"] / a["N"]
@@ -144,6 +150,7 @@ def bench_chain(args) -> dict:
             "assembly": b["assembly_best_s"] / a["assembly_best_s"],
             "array_bytes": b["array_bytes"] / a["array_bytes"],
             "simulate": b["simulate_best_s"] / a["simulate_best_s"],
+            "simulate_small": b["simulate_small_best_s"] / a["simulate_small_best_s"],
         }
     return {"rows": rows, "growth": growth}
 
@@ -196,20 +203,22 @@ def markdown(res: dict) -> str:
         f"{a['steps']} steps, best of {a['rounds']} rounds; {res['machine']['dtype']}, "
         f"{res['machine']['cores']} CPU cores ({res['machine']['cpu']}), load average at start "
         f"{res['machine']['loadavg_start'][0]:.1f}.", "",
-        "| N | n | assembly (ms) | arrays (kB) | operators | simulate (s) | trace+compile (s) "
-        "| path-steps/s | ns/(state·step) |",
-        "|---:|---:|---:|---:|---|---:|---:|---:|---:|",
+        f"| N | n | assembly (ms) | arrays (kB) | operators | simulate (s) | trace+compile (s) "
+        f"| path-steps/s | ns/(state·step) | ns/(state·step), {a['small_paths']} paths |",
+        "|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|",
     ]
     for r in res["chain"]["rows"]:
         lines.append(
             f"| {r['N']} | {r['n']} | {1e3 * r['assembly_best_s']:.1f} | "
             f"{r['array_bytes'] / 1e3:.1f} | {r['operators']['J']} | {r['simulate_best_s']:.3f} | "
-            f"{r['compile_s']:.2f} | {r['path_steps_per_s']:.3g} | {r['ns_per_state_step']:.2f} |")
+            f"{r['compile_s']:.2f} | {r['path_steps_per_s']:.3g} | {r['ns_per_state_step']:.2f} "
+            f"| {r['ns_per_state_step_small']:.2f} |")
     lines += ["", "Growth from one size to the next (×10 in N; linear growth is ×10):", "",
-              "| step | assembly | arrays | simulate |", "|---|---:|---:|---:|"]
+              f"| step | assembly | arrays | simulate, {a['paths']} paths "
+              f"| simulate, {a['small_paths']} paths |", "|---|---:|---:|---:|---:|"]
     for k, g in res["chain"]["growth"].items():
         lines.append(f"| {k} | ×{g['assembly']:.2f} | ×{g['array_bytes']:.2f} | "
-                     f"×{g['simulate']:.2f} |")
+                     f"×{g['simulate']:.2f} | ×{g['simulate_small']:.2f} |")
     if "ring" in res:
         r = res["ring"]
         lines += [
@@ -242,6 +251,8 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description="sphnn interconnection at scale (issue 4)")
     p.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000, 10000])
     p.add_argument("--paths", type=int, default=64)
+    p.add_argument("--small-paths", type=int, default=8,
+                   help="a second, cache-resident simulation per size")
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--dt", type=float, default=0.01)
     p.add_argument("--rounds", type=int, default=3)
@@ -267,8 +278,14 @@ def main(argv=None) -> dict:
         "Assembly is NumPy work on index arrays (port resolution, COO merge, the skewness "
         "check of K, the DIA layout) plus tracing four operators once: nothing loops over the "
         "N copies in Python, and no n × n array exists (the composite's arrays hold the "
-        "diagonals of K and D, O(n) numbers). Compile time does not grow with N: each "
-        "replicated group is one `vmap`."
+        "diagonals of K and D, O(n) numbers). Trace + compile time does not grow with N: "
+        "each replicated group is one `vmap`.",
+        "",
+        "From N = 10² on, the simulation cost per state component and step is flat (below, "
+        "fixed per-step overhead dominates), except with 64 paths at N = 10⁴: there each state "
+        "array holds 64 × 2·10⁴ numbers (5 MB in float32) and the step's temporaries no longer "
+        f"fit in cache. With {args.small_paths} paths the same sizes stay cache-resident and the "
+        "cost per component stays flat: the work is linear in N, the rise is memory bandwidth.",
     ]
     if write_files:
         out.parent.mkdir(parents=True, exist_ok=True)

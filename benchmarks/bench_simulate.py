@@ -71,6 +71,7 @@ DOC_INTRO = "Measured performance of sphnn against hand-written loops and peer l
 SECTION = "## Simulation throughput"
 
 SIGMA = 0.1
+SLOW_ROWS = ("diffrax_vmap_vbt", "diffrax_batched_vbt")
 R_DIAG = (0.0, 0.1)
 X0 = (1.0, 0.0)
 
@@ -108,6 +109,7 @@ class Timer:
             "median_s": float(np.median(self.walls)),
             "times_s": self.walls,
             "cpu_s": self.cpus,
+            "best_cpu_s": min(self.cpus),
             "first_call_s": self.first,
             "compile_s": max(0.0, self.first - best),
             "path_steps_per_s": work / best,
@@ -227,12 +229,14 @@ def diffrax_runner(mlp, JRt, x0s, n, dt, key, batched, brownian):
     return lambda: run(mlp, x0s, key)
 
 
-def run_torch(weights: Path, P, n, dt, threads, timeout) -> dict:
+def run_torch(weights: Path, P, n, dt, threads, timeout, omp_wait) -> dict:
     if not PEERS_PYTHON.exists():
         return {"status": "not run (peers venv missing)"}
     cmd = [str(PEERS_PYTHON), str(PEER_SCRIPT), "--weights", str(weights), "--paths", str(P),
            "--steps", str(n), "--dt", str(dt), "--repeats", "1", "--threads", str(threads)]
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    if omp_wait:
+        env["OMP_WAIT_POLICY"] = omp_wait
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
     except subprocess.TimeoutExpired:
@@ -285,13 +289,15 @@ def bench_mlp(args, info) -> dict:
     for r in range(args.rounds):
         order = names[r % len(names):] + names[: r % len(names)]
         for name in order:
-            timers[name]()
+            if r < args.slow_rounds or name not in SLOW_ROWS:
+                timers[name]()
         if use_torch:
-            res = run_torch(weights, P, n, dt, args.threads, args.torch_timeout)
+            res = run_torch(weights, P, n, dt, args.threads, args.torch_timeout,
+                            args.omp_wait_policy)
             torch_rounds.append(res)
             if res["status"] != "ok":
                 use_torch = False
-        best = {k: min(t.walls) for k, t in timers.items()}
+        best = {k: min(t.walls) for k, t in timers.items() if t.walls}
         print(f"  round {r + 1}/{args.rounds}: "
               + ", ".join(f"{k} {v:.2f}s" for k, v in best.items()), file=sys.stderr, flush=True)
     tmp.cleanup()
@@ -319,15 +325,18 @@ def bench_mlp(args, info) -> dict:
         torch_info = {
             "status": "ok", "torch_version": ok[0]["torch_version"],
             "torchsde_version": ok[0]["torchsde_version"], "threads": ok[0]["threads"],
+            "omp_wait_policy": ok[0].get("omp_wait_policy"), "rounds": len(ok),
             "drift_max_abs_diff_vs_jax": float(np.max(np.abs(np.asarray(ok[0]["drift_probe"])
                                                              - drift_jax))),
         }
         for name in ok[0]["variants"]:
             walls = [w for r in ok for w in r["variants"][name]["times"]]
+            cpus = [c for r in ok for c in r["variants"][name]["cpu"]]
             v = ok[-1]["variants"][name]
             best = min(walls)
             rows[name] = {
                 "best_s": best, "median_s": float(np.median(walls)), "times_s": walls,
+                "cpu_s": cpus, "best_cpu_s": min(cpus),
                 "first_call_s": None, "compile_s": 0.0,
                 "warmup_s_20_steps": ok[0]["variants"][name]["warmup_s"],
                 "path_steps_per_s": P * v["steps"] / best, "num_steps": v["steps"],
@@ -335,6 +344,12 @@ def bench_mlp(args, info) -> dict:
             }
     scan = rows["scan"]["path_steps_per_s"]
     ratios = {f"{k}/scan": r["path_steps_per_s"] / scan for k, r in rows.items() if k != "scan"}
+    # the same ratios from process CPU time (less sensitive to other jobs' load)
+    cpu_rate = {k: P * r.get("num_steps", n) / r["best_cpu_s"] for k, r in rows.items()}
+    ratios_cpu = {f"{k}/scan": v / cpu_rate["scan"] for k, v in cpu_rate.items() if k != "scan"}
+    for peer in ("torchsde", "torchsde_manualgrad", "torch_loop"):
+        if peer in cpu_rate and "sphnn" in cpu_rate:
+            ratios_cpu[f"sphnn/{peer}"] = cpu_rate["sphnn"] / cpu_rate[peer]
     if "sphnn_save_all" in rows and "scan_save_all" in rows:
         ratios["sphnn_save_all/scan_save_all"] = (rows["sphnn_save_all"]["path_steps_per_s"]
                                                   / rows["scan_save_all"]["path_steps_per_s"])
@@ -343,10 +358,11 @@ def bench_mlp(args, info) -> dict:
             ratios[f"sphnn/{peer}"] = (rows["sphnn"]["path_steps_per_s"]
                                        / rows[peer]["path_steps_per_s"])
     return {
-        "config": {"paths": P, "steps": n, "dt": dt, "rounds": args.rounds, "sigma": SIGMA,
+        "config": {"paths": P, "steps": n, "dt": dt, "rounds": args.rounds,
+                   "slow_rounds": min(args.slow_rounds, args.rounds), "sigma": SIGMA,
                    "R": list(R_DIAG), "x0": list(X0), "mlp": "2-64-64-1 tanh",
                    "dtype": "float32", "scheme": "euler_maruyama (Itô)"},
-        "rows": rows, "ratios": ratios, "torch": torch_info,
+        "rows": rows, "ratios": ratios, "ratios_cpu": ratios_cpu, "torch": torch_info,
     }
 
 
@@ -427,86 +443,152 @@ def fmt_rate(x):
     return f"{x / 1e6:.2f} M"
 
 
+LABELS = {
+    "sphnn": "`sphnn.simulate` (save_every=1000, keep_increments=False)",
+    "sphnn_keep_increments": "`sphnn.simulate` (save_every=1000, keep_increments=True)",
+    "sphnn_save_all": "`sphnn.simulate` defaults (every state and ΔW kept)",
+    "scan": "hand-written `lax.scan`",
+    "scan_save_all": "hand-written `lax.scan`, every state kept",
+    "diffrax_vmap_unsafe": "Diffrax, vmap over paths, UnsafeBrownianPath",
+    "diffrax_vmap_vbt": "Diffrax, vmap over paths, VirtualBrownianTree",
+    "diffrax_batched_unsafe": "Diffrax, one (2P,) solve, UnsafeBrownianPath",
+    "diffrax_batched_vbt": "Diffrax, one (2P,) solve, VirtualBrownianTree",
+    "torchsde": "torchsde euler, autograd ∇H, BrownianInterval",
+    "torchsde_plainbm": "torchsde euler, autograd ∇H, plain randn BM",
+    "torchsde_manualgrad": "torchsde euler, hand-written ∇H, plain randn BM",
+    "torch_loop": "PyTorch hand-written loop (no torchsde), hand-written ∇H",
+}
+
+
+def _mlp_markdown(mlp: dict) -> list[str]:
+    c, rows, ratios, rc = mlp["config"], mlp["rows"], mlp["ratios"], mlp["ratios_cpu"]
+    t = mlp["torch"]
+    lines = ["### Euler–Maruyama, 2-D system with H = MLP (2-64-64-1, tanh)", "",
+             f"{c['paths']} paths × {c['steps']} steps, dt = {c['dt']}, J canonical, "
+             f"R = diag{tuple(c['R'])}, σ = {c['sigma']} I₂ (additive, diagonal noise), "
+             f"x₀ = {tuple(c['x0'])}; only the final state is kept unless noted. "
+             f"Best of {c['rounds']} interleaved rounds (VirtualBrownianTree rows: "
+             f"{c.get('slow_rounds', c['rounds'])}"
+             + (f"; PyTorch rows: {t.get('rounds')}, one subprocess per round" if
+                t.get("status") == "ok" else "") + ").", "",
+             "| implementation | best wall (s) | path-steps/s | vs scan | best CPU (s) "
+             "| vs scan (CPU) | compile (s) |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for k, r in rows.items():
+        vs = 1.0 if k == "scan" else ratios.get(f"{k}/scan", float("nan"))
+        vc = 1.0 if k == "scan" else rc.get(f"{k}/scan", float("nan"))
+        comp = "–" if k.startswith("torch") else f"{r['compile_s']:.2f}"
+        lines.append(f"| {LABELS.get(k, k)} | {r['best_s']:.3f} | "
+                     f"{fmt_rate(r['path_steps_per_s'])} | {vs:.2f}× | "
+                     f"{r['best_cpu_s']:.3f} | {vc:.2f}× | {comp} |")
+    if t.get("status") != "ok":
+        lines.append(f"| torchsde | {t['status']} | | | | | |")
+    lines += ["", "Ratios of path-steps per second (wall time; CPU time in brackets):", ""]
+    for k in ("sphnn/scan", "sphnn_keep_increments/scan", "sphnn_save_all/scan_save_all",
+              "sphnn/torchsde", "sphnn/torchsde_manualgrad", "sphnn/torch_loop",
+              "diffrax_batched_unsafe/scan", "diffrax_vmap_unsafe/scan",
+              "diffrax_batched_vbt/scan", "diffrax_vmap_vbt/scan"):
+        if k in ratios:
+            cpu = f" ({rc[k]:.2f}×)" if k in rc else ""
+            lines.append(f"- {k}: {ratios[k]:.2f}×{cpu}")
+    lines += [""]
+    verdict = []
+    if "sphnn" in rows:
+        r = ratios["sphnn/scan"]
+        verdict.append(f"sphnn/scan = {r:.2f}× (target ≥ 0.9×: "
+                       f"{'met' if r >= 0.9 else 'not met'})")
+    if "sphnn/torchsde" in ratios:
+        r = ratios["sphnn/torchsde"]
+        best_torch = max((k for k in rows if k.startswith("torch")),
+                         key=lambda k: rows[k]["path_steps_per_s"])
+        rb = rows["sphnn"]["path_steps_per_s"] / rows[best_torch]["path_steps_per_s"]
+        verdict.append(f"sphnn/torchsde = {r:.1f}× (target ≥ 2×: "
+                       f"{'met' if r >= 2 else 'not met'}; against the fastest PyTorch row, "
+                       f"{LABELS.get(best_torch, best_torch)}, {rb:.1f}×)")
+    dfx = [k for k in ("diffrax_batched_unsafe", "diffrax_vmap_unsafe") if k in rows]
+    if dfx:
+        best = max(dfx, key=lambda k: rows[k]["path_steps_per_s"])
+        r = ratios[f"{best}/scan"]
+        verdict.append(
+            f"the fastest Diffrax configuration ({LABELS[best]}) reaches {r:.2f}× of the "
+            f"scan: {100 * (1 / r - 1):.0f} % more time per step, "
+            + ("above" if r < 1 / 1.1 else "within")
+            + " the 10 % that SPEC §2 allows, so `simulate` "
+            + ("keeps its own `lax.scan` loop" if r < 1 / 1.1 else "could use Diffrax"))
+    if verdict:
+        lines += ["Verdict: " + "; ".join(verdict) + ".", ""]
+    checks = []
+    if "max_abs_diff_vs_scan" in rows.get("sphnn", {}):
+        checks.append("sphnn and the scan draw the same increments and their final states "
+                      f"agree to {rows['sphnn']['max_abs_diff_vs_scan']:.1e}")
+    if t.get("status") == "ok":
+        checks.append("the PyTorch network's drift matches JAX's to "
+                      f"{t['drift_max_abs_diff_vs_jax']:.1e} (same weights)")
+        if "torchsde" in rows:
+            checks.append(f"torchsde takes {rows['torchsde']['num_steps']} steps (float32 time "
+                          "accumulation adds a ~1e-5-long last step; its rate counts them all)")
+    means = {k: r["final_mean"] for k, r in rows.items() if "final_mean" in r}
+    if means:
+        spread = np.ptp(np.asarray(list(means.values())), axis=0)
+        mc = max(rows["scan"]["final_std"]) / np.sqrt(c["paths"])
+        checks.append(f"the final-state means of all rows agree to {spread.max():.3f} "
+                      f"(Monte Carlo standard error {mc:.3f})")
+    if checks:
+        lines += ["Checks: " + "; ".join(checks) + ".", ""]
+    return lines
+
+
+def _ring_markdown(ring: dict) -> list[str]:
+    c, rows, growth = ring["config"], ring["rows"], ring["growth"]
+    lines = ["### agents_ring(N), Euler–Maruyama", "",
+             f"{c['paths']} paths × {c['steps']} steps, dt = {c['dt']}, save_every="
+             f"{c['save_every']}, keep_increments=False, {c['params']}; best of {c['rounds']} "
+             "interleaved rounds. Reference: the same SDE hand-written on (P, N) arrays with "
+             "`jnp.roll`.", "",
+             "| N | implementation | best wall (s) | µs / path-step | ns / (path-step · agent) "
+             "| best CPU (s) | compile (s) |",
+             "|---:|---|---:|---:|---:|---:|---:|"]
+    for r in sorted(rows, key=lambda r: (r["N"], r["impl"] != "sphnn")):
+        impl = "`sphnn.simulate`" if r["impl"] == "sphnn" else "hand-written scan"
+        lines.append(f"| {r['N']} | {impl} | {r['best_s']:.2f} | {r['us_per_path_step']:.2f} "
+                     f"| {r['ns_per_path_step_per_agent']:.2f} | {r['best_cpu_s']:.2f} | "
+                     f"{r['compile_s']:.2f} |")
+    lines += ["", "Growth of the time per path-step (×10 in N is linear):", ""]
+    lines += [f"- {k}: {v:.2f}" for k, v in growth.items()]
+    sph = sorted((r for r in rows if r["impl"] == "sphnn"), key=lambda r: r["N"])
+    if len(sph) > 1:
+        worst = max(b["best_s"] / a["best_s"] / (b["N"] / a["N"])
+                    for a, b in zip(sph[:-1], sph[1:], strict=True))
+        lines += ["", f"Verdict: the largest growth of sphnn's time per path-step relative to "
+                  f"N is {worst:.2f}× linear (target: at most linear, ≤ 1: "
+                  f"{'met' if worst <= 1.0 else 'not met'})."]
+    return lines
+
+
 def markdown(res: dict) -> str:
     m = res["machine"]
+    t = res.get("mlp", {}).get("torch", {})
     lines = [SECTION, "",
              "Written by `benchmarks/bench_simulate.py` (raw numbers: "
-             "`benchmarks/results/simulate.json`).", ""]
-    lines += [f"Machine: {m['cpu']}, {m['cores']} cores (shared with other jobs: load "
-              f"average {m['loadavg_start'][0]:.1f} at start, {m['loadavg_end'][0]:.1f} at end), "
-              f"JAX {m['jax']} on {m['jax_backend']}, Diffrax {m['diffrax']}"
-              + (f", PyTorch {res['mlp']['torch'].get('torch_version')} / torchsde "
-                 f"{res['mlp']['torch'].get('torchsde_version')} with "
-                 f"{res['mlp']['torch'].get('threads')} threads"
-                 if res.get("mlp", {}).get("torch", {}).get("status") == "ok" else "")
-              + ". float32 everywhere. Best of the interleaved rounds; compile time = first "
-              "call − best call.", ""]
+             "`benchmarks/results/simulate.json`; setup: `benchmarks/README.md`).", "",
+             f"Machine: {m['cpu']}, {m['cores']} cores, shared with other jobs (load average "
+             f"{m['loadavg_start'][0]:.1f} at the start, {m['loadavg_end'][0]:.1f} at the end), "
+             "so wall times are noisy: every implementation runs in the same interleaved "
+             "rounds and the best round counts; process CPU time is shown as a second, "
+             f"load-robust measure. JAX {m['jax']} ({m['jax_backend']}, all cores), Diffrax "
+             f"{m['diffrax']}"
+             + (f", PyTorch {t.get('torch_version')} and torchsde {t.get('torchsde_version')} "
+                f"({t.get('threads')} threads, OMP_WAIT_POLICY={t.get('omp_wait_policy')})"
+                if t.get("status") == "ok" else "")
+             + ". float32 everywhere. Compile time = first call − best call (PyTorch is eager).",
+             ""]
     if "mlp" in res:
-        c, rows, ratios = res["mlp"]["config"], res["mlp"]["rows"], res["mlp"]["ratios"]
-        lines += [f"### Euler–Maruyama, 2-D system with H = MLP (2-64-64-1, tanh)", "",
-                  f"{c['paths']} paths × {c['steps']} steps, dt = {c['dt']}, "
-                  f"J canonical, R = diag{tuple(c['R'])}, σ = {c['sigma']} I₂ "
-                  f"(additive, diagonal noise); final state only unless noted; "
-                  f"{c['rounds']} rounds.", "",
-                  "| implementation | best time (s) | path-steps/s | vs scan | compile (s) |",
-                  "|---|---:|---:|---:|---:|"]
-        label = {
-            "sphnn": "`sphnn.simulate` (save_every=1000, keep_increments=False)",
-            "sphnn_keep_increments": "`sphnn.simulate` (save_every=1000, keep_increments=True)",
-            "sphnn_save_all": "`sphnn.simulate` defaults (every state and ΔW kept)",
-            "scan": "hand-written `lax.scan`",
-            "scan_save_all": "hand-written `lax.scan`, every state kept",
-            "diffrax_vmap_unsafe": "Diffrax, vmap over paths, UnsafeBrownianPath",
-            "diffrax_vmap_vbt": "Diffrax, vmap over paths, VirtualBrownianTree",
-            "diffrax_batched_unsafe": "Diffrax, one (2P,) solve, UnsafeBrownianPath",
-            "diffrax_batched_vbt": "Diffrax, one (2P,) solve, VirtualBrownianTree",
-            "torchsde": "torchsde euler, autograd ∇H, BrownianInterval",
-            "torchsde_plainbm": "torchsde euler, autograd ∇H, plain randn BM",
-            "torchsde_manualgrad": "torchsde euler, hand-written ∇H, plain randn BM",
-            "torch_loop": "PyTorch hand-written loop (no torchsde), hand-written ∇H",
-        }
-        for k, r in rows.items():
-            vs = 1.0 if k == "scan" else ratios.get(f"{k}/scan", float("nan"))
-            comp = "–" if k.startswith("torch") else f"{r['compile_s']:.2f}"
-            lines.append(f"| {label.get(k, k)} | {r['best_s']:.3f} | "
-                         f"{fmt_rate(r['path_steps_per_s'])} | {vs:.2f}× | {comp} |")
-        if res["mlp"]["torch"].get("status") != "ok":
-            lines.append(f"| torchsde | – | – | – | {res['mlp']['torch']['status']} |")
-        lines += ["", "Ratios (path-steps per second):", ""]
-        for k in ("sphnn/scan", "sphnn_keep_increments/scan", "sphnn_save_all/scan_save_all",
-                  "sphnn/torchsde", "sphnn/torchsde_manualgrad", "sphnn/torch_loop",
-                  "diffrax_vmap_unsafe/scan", "diffrax_batched_unsafe/scan",
-                  "diffrax_vmap_vbt/scan", "diffrax_batched_vbt/scan"):
-            if k in ratios:
-                lines.append(f"- {k}: {ratios[k]:.2f}×")
-        t = res["mlp"]["torch"]
-        extra = []
-        if "max_abs_diff_vs_scan" in rows.get("sphnn", {}):
-            extra.append("sphnn and the scan draw the same increments; their final states "
-                         f"differ by at most {rows['sphnn']['max_abs_diff_vs_scan']:.1e}")
-        if t.get("status") == "ok":
-            extra.append("the PyTorch network's drift matches JAX's to "
-                         f"{t['drift_max_abs_diff_vs_jax']:.1e}")
-        if extra:
-            lines += ["", "Checks: " + "; ".join(extra) + "."]
+        lines += _mlp_markdown(res["mlp"])
     if "ring" in res:
-        c, rows = res["ring"]["config"], res["ring"]["rows"]
-        lines += ["", "### agents_ring(N), Euler–Maruyama", "",
-                  f"{c['paths']} paths × {c['steps']} steps, dt = {c['dt']}, save_every="
-                  f"{c['save_every']}, keep_increments=False; {c['rounds']} rounds. "
-                  "Reference: the same SDE hand-written on (P, N) arrays with `jnp.roll`.", "",
-                  "| N | implementation | best time (s) | µs / path-step | "
-                  "ns / path-step / agent | compile (s) |", "|---:|---|---:|---:|---:|---:|"]
-        for r in sorted(rows, key=lambda r: (r["N"], r["impl"] != "sphnn")):
-            impl = "`sphnn.simulate`" if r["impl"] == "sphnn" else "hand-written scan"
-            lines.append(f"| {r['N']} | {impl} | {r['best_s']:.2f} | "
-                         f"{r['us_per_path_step']:.2f} | {r['ns_per_path_step_per_agent']:.2f} | "
-                         f"{r['compile_s']:.2f} |")
-        lines += ["", "Growth:", ""]
-        lines += [f"- {k}: {v:.2f}" for k, v in res["ring"]["growth"].items()]
+        lines += _ring_markdown(res["ring"])
     if res.get("notes"):
         lines += ["", *res["notes"]]
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines).rstrip("\n") + "\n"
 
 
 def write_doc(section: str) -> None:
@@ -529,7 +611,9 @@ def main(argv=None) -> dict:
     p.add_argument("--paths", type=int, default=4096)
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--dt", type=float, default=0.01)
-    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--rounds", type=int, default=7)
+    p.add_argument("--slow-rounds", type=int, default=3,
+                   help="rounds for the slow VirtualBrownianTree rows")
     p.add_argument("--ring-sizes", type=int, nargs="+", default=[100, 1000, 10000])
     p.add_argument("--ring-paths", type=int, default=256)
     p.add_argument("--ring-steps", type=int, default=1000)
@@ -543,6 +627,8 @@ def main(argv=None) -> dict:
     p.add_argument("--threads", type=int, default=os.cpu_count() or 1,
                    help="torch threads (JAX uses every core; default: the core count)")
     p.add_argument("--torch-timeout", type=float, default=1800)
+    p.add_argument("--omp-wait-policy", default="PASSIVE",
+                   help="OMP_WAIT_POLICY for the torch subprocess ('' = torch's default)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true",
                    help="small sizes, no files written unless --out is given")
@@ -550,7 +636,7 @@ def main(argv=None) -> dict:
     p.add_argument("--no-docs", action="store_true")
     args = p.parse_args(argv)
     if args.quick:
-        args.paths, args.steps, args.rounds = 256, 100, 2
+        args.paths, args.steps, args.rounds, args.slow_rounds = 256, 100, 2, 1
         args.ring_sizes, args.ring_steps, args.ring_rounds = [100, 1000], 100, 2
         args.ring_paths = 32
     write_files = not args.quick or args.out is not None

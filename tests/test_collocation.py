@@ -202,3 +202,24 @@ def test_truncated_increments_and_tolerance_fields():
     assert np.abs(np.asarray(traj.dW)).max() <= float(truncation_bound(h)) + 1e-15
     H = energies(sys, traj)
     assert np.abs(H - H[:, :1]).max() < 1e-12
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scheme, s", [("midpoint", 1), ("gauss2", 2), ("gauss3", 3)])
+def test_deterministic_global_order_2s(scheme, s):
+    """Slow study: global error at T = 2 on the forced damped Duffing ~ h^{2s}."""
+    sys = duffing()
+    sch, ref_sch = get_scheme(scheme), get_scheme("gauss3")
+
+    def solve(sc, h):
+        step = jax.jit(lambda t, x, h: sc.step(sys, t, h, x, jnp.zeros(0), sys.default_input)[0])
+        x = jnp.array([1.0, 0.3])
+        for k in range(round(2.0 / h)):
+            x = step(k * h, x, h)
+        return x
+
+    ref = solve(ref_sch, 1 / 512)
+    hs = [1 / 4, 1 / 8, 1 / 16] if s == 3 else [1 / 8, 1 / 16, 1 / 32]
+    errs = [float(jnp.linalg.norm(solve(sch, h) - ref)) for h in hs]
+    order = np.polyfit(np.log(hs), np.log(errs), 1)[0]
+    assert abs(order - 2 * s) < 0.4, (order, errs)

@@ -83,13 +83,13 @@ GBM_STEPS = [8, 16, 32, 64, 128]
 
 def test_euler_maruyama_strong_order_half(gbm_paths):
     order, errs = strong_order(gbm(), jnp.ones(1), "euler_maruyama", *gbm_paths, GBM_STEPS)
-    assert abs(order - 0.5) < 0.15, (order, errs)  # measured 0.54
+    assert abs(order - 0.5) < 0.15, (order, errs)  # measured 0.56
 
 
 def test_milstein_strong_order_one(gbm_paths):
     sys = gbm()
     order, errs = strong_order(sys, jnp.ones(1), "milstein", *gbm_paths, GBM_STEPS)
-    assert abs(order - 1.0) < 0.15, (order, errs)  # measured 1.03
+    assert abs(order - 1.0) < 0.15, (order, errs)  # measured 1.02
     # And Milstein is far more accurate than EM at the same step.
     em = float(np.mean(np.abs(final_states(sys, jnp.ones(1), "euler_maruyama", gbm_paths[0],
                                            128) - gbm_paths[1])))
@@ -99,7 +99,7 @@ def test_milstein_strong_order_one(gbm_paths):
 def test_heun_converges_to_stratonovich_solution(gbm_paths):
     # Same SDE written in Stratonovich form; scalar noise is commutative: order 1.
     order, errs = strong_order(gbm("stratonovich"), jnp.ones(1), "heun", *gbm_paths, GBM_STEPS)
-    assert abs(order - 1.0) < 0.15, (order, errs)  # measured 1.00
+    assert abs(order - 1.0) < 0.15, (order, errs)  # measured 1.01
 
 
 def test_milstein_strong_order_one_on_rotation():
@@ -142,7 +142,7 @@ def test_strong_order_one_for_additive_noise(spring_paths, scheme):
     x0, dW, exact = spring_paths
     sys = mass_spring(c=C_MS, sigma=SIGMA_MS)
     order, errs = strong_order(sys, x0, scheme, dW, exact, SPRING_STEPS)
-    assert abs(order - 1.0) < 0.15, (order, errs)  # measured 1.01 (both)
+    assert abs(order - 1.0) < 0.15, (order, errs)  # measured 1.01 (Heun), 1.02 (EM)
 
 
 # ----------------------------------------------------------- weak order

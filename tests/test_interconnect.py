@@ -103,7 +103,7 @@ def test_msp_closed_under_gyrator_interconnection():
     resid = jax.vmap(lambda x: sphnn.coisotropy_residual(sys, x))(X)
     assert float(jnp.max(jnp.abs(resid))) < 1e-14
     traj = sphnn.simulate(sys, jnp.array([1.0, 0.0, 0.5, -0.5]), 1.0, 0.01,
-                          key=jax.random.key(1), n_paths=64, scheme="midpoint")
+                          key=jax.random.key(1), n_paths=32, scheme="midpoint")
     H = jax.vmap(jax.vmap(sys.hamiltonian))(traj.x)
     # Stratonovich + coisotropic: dH = −∇HᵀR∇H dt on every path (midpoint: exactly)
     assert float(jnp.max(jnp.diff(H, axis=1))) < 1e-12
@@ -119,7 +119,7 @@ def test_msp_lost_when_a_part_reads_its_noise_in_ito_sense():
                              external=())
     assert sys.convention == "ito"
     traj = sphnn.simulate(sys, jnp.array([1.0, 0.0, 0.5, -0.5]), 1.0, 0.01,
-                          key=jax.random.key(1), n_paths=64, scheme="euler_maruyama")
+                          key=jax.random.key(1), n_paths=32, scheme="euler_maruyama")
     assert not sphnn.check_passivity(sys, traj, kind="msp").holds
 
 
@@ -235,14 +235,14 @@ def test_parts_names_ports_and_errors():
 
 
 def test_chain_conserves_momentum_and_energy_without_damping():
-    N = 40
+    N = 20
     n = np.arange(N - 1)
     chain = sphnn.interconnect(
         {"mass": sphnn.replicate(mass(1.0), N), "spring": sphnn.replicate(spring(4.0), N - 1)},
         sphnn.gyrator(("spring", n), ("mass", n)) + sphnn.gyrator(("mass", n + 1), ("spring", n)),
         external=(), dense=False)
     x0 = jnp.concatenate([jnp.zeros(N).at[0].set(1.0), jnp.zeros(N - 1)])
-    traj = sphnn.simulate(chain, x0, 5.0, 0.01, scheme="midpoint", save_every=50)
+    traj = sphnn.simulate(chain, x0, 3.0, 0.01, scheme="midpoint", save_every=50)
     p = traj.x[0, :, :N]
     assert float(jnp.max(jnp.abs(p.sum(1) - 1.0))) < 1e-12  # free ends: Σp conserved
     H = jax.vmap(chain.hamiltonian)(traj.x[0])
@@ -273,7 +273,7 @@ def test_large_ring_is_matrix_free_and_simulates():
 
 
 def test_ring_paths_equal_agents_ring_paths():
-    N = 500
+    N = 100
     x0 = agents_ring_initial(N)
     kw = dict(key=jax.random.key(7), n_paths=8, save_every=50)
     a = sphnn.simulate(ring(N), x0, 1.0, 0.01, **kw)

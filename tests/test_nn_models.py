@@ -78,7 +78,7 @@ def test_hnn_and_mlp_as_systems():
     for td in (False, True):
         mlp = nn.MLPField(2, width=16, time_dependent=td, t_scale=5.0, key=jax.random.key(2))
         s = mlp.as_system()
-        f1 = jax.vmap(lambda x: s.drift(1.0, x))(xs)
+        f1 = jax.vmap(lambda x, s=s: s.drift(1.0, x))(xs)
         f2 = jax.vmap(mlp.drift, in_axes=(None, 0))(1.0, xs)
         np.testing.assert_allclose(np.asarray(f1), np.asarray(f2), atol=1e-12)
         assert float(s.hamiltonian(xs[0])) == 0.0

@@ -46,17 +46,44 @@ def _sigma_p(model, sys, data):
     return nn.diffusion_error(model, sys, data.x[0])["std_learned"][1]
 
 
-@pytest.mark.parametrize("centred", [False, True])
-def test_drift_diffusion_loss_learns_sigma(noisy_data, centred):
-    sys, data = noisy_data
+def _fit_dd(data, centred):
     train, val = data.split((0.8, 0.2))
     model = nn.StochasticPHNN(2, width=32, t_scale=data.horizon, key=jax.random.key(1))
     loss = nn.drift_diffusion_loss(100.0, 1e-5, centred=centred)
-    res = nn.fit(model, train, loss, val_data=val, steps=2000, batch_size=512, lr=3e-3,
-                 eval_every=500, progress=False)
-    sigma = _sigma_p(res.model, sys, data)
-    # the paper's raw second moment is biased by f fᵀ Δt (≈ 5 % here), the centred one is not
-    assert abs(sigma / 0.2 - 1) < (0.03 if centred else 0.10), sigma
+    return nn.fit(model, train, loss, val_data=val, steps=2000, batch_size=512, lr=3e-3,
+                  eval_every=500, progress=False).model
+
+
+@pytest.fixture(scope="module")
+def centred_model(noisy_data):
+    return _fit_dd(noisy_data[1], centred=True)
+
+
+def test_drift_diffusion_loss_learns_sigma(noisy_data):
+    sys, data = noisy_data
+    sigma = _sigma_p(_fit_dd(data, centred=False), sys, data)
+    # the paper's raw second moment is biased by f fᵀ Δt (≈ 5 % here)
+    assert abs(sigma / 0.2 - 1) < 0.10, sigma
+
+
+def test_centred_drift_diffusion_loss_and_law(noisy_data, centred_model):
+    sys, data = noisy_data
+    sigma = _sigma_p(centred_model, sys, data)
+    assert abs(sigma / 0.2 - 1) < 0.03, sigma  # the centred form removes the bias
+    err = nn.diffusion_error(centred_model, sys, data.x[0])
+    assert err["std_learned"][0] < 0.05 and err["rel_error"] < 0.1
+    # the law of the learned SDE against the data: mean and variance over time
+    test = nn.generate(sys, 200, 10.0, 0.05, key=jax.random.key(7),
+                       x0=lambda key, n, d: jnp.broadcast_to(jnp.array([1.0, 0.0]), (n, d)))
+    law = nn.law_comparison(centred_model, test.subset(slice(0, 1)), key=jax.random.key(8),
+                            paths_per_state=400, substeps=5)
+    m_true, v_true = jnp.mean(test.x, 0), jnp.var(test.x, 0)
+    rel = lambda a, b: float(jnp.sqrt(jnp.mean((a - b) ** 2)) / jnp.sqrt(jnp.mean(b**2)))
+    # the one-step moment match is Euler-biased in the drift: its eigenvalues are
+    # (e^{λΔt} − 1)/Δt ≈ λ + λ²Δt/2, i.e. ≈ 16 % extra decay rate at Δt = 0.05, which
+    # accumulates to ≈ 13 % in the mean over [0, 10]
+    assert rel(law["mean_model"], m_true) < 0.2
+    assert rel(law["var_model"], v_true) < 0.2, rel(law["var_model"], v_true)
 
 
 def test_gaussian_nll_learns_sigma(noisy_data):

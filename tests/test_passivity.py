@@ -140,16 +140,23 @@ def test_report_json_file_and_errors(tmp_path, rotation_pair):
         check_passivity(sys, traj, "weak", confidence=1.5)
 
 
-def test_cli_passivity(tmp_path, rotation_pair):
+def test_cli_passivity(tmp_path):
+    """``sphnn simulate --scheme midpoint`` then ``sphnn passivity FILE --kind ...``."""
     from typer.testing import CliRunner
 
     from sphnn.cli import app
 
-    sys, traj = rotation_pair["stratonovich"]
-    path = traj.save(tmp_path / "rot.npz")
-    result = CliRunner().invoke(app, ["passivity", str(path), "--kind", "strong"])
+    runner = CliRunner()
+    path = tmp_path / "rot.npz"
+    sim = runner.invoke(app, ["simulate", "stochastic_rotation", "--set", "convention=ito",
+                              "--paths", "50", "--t1", "1", "--dt", "0.05", "--scheme",
+                              "midpoint", "--x64", "--out", str(path)])
+    assert sim.exit_code == 0, sim.output
+    result = runner.invoke(app, ["passivity", str(path), "--kind", "msp"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
-    assert data["holds"] is True and data["kind"] == "strong"
-    bad = CliRunner().invoke(app, ["passivity", str(path), "--kind", "nope"])
-    assert bad.exit_code == 2
+    assert data["kind"] == "msp" and data["holds"] is False
+    assert data["conditions"]["coisotropic noise ∇HᵀΣ = 0"] is True
+    assert data["details"]["scheme"] == "midpoint"
+    bad = runner.invoke(app, ["passivity", str(path), "--kind", "nope"])
+    assert bad.exit_code == 2 and "unknown passivity kind" in bad.output

@@ -9,8 +9,9 @@ sphnn. It receives the MLP weights as an ``.npz`` (exported by
 with ``torchsde.sdeint(method="euler")`` (Itô, diagonal noise ``g = σ``) in
 float32, and prints one JSON object on stdout: per variant the wall times of
 ``--repeats`` timed runs (after an untimed warm-up of ``--warmup-steps``
-steps), the number of steps actually taken and the mean/std of the final
-state. Variants (all run in one process, interleaved):
+steps) and their process CPU times, the number of steps actually taken and
+the mean/std of the final state. Variants (all run in one process,
+interleaved):
 
 * ``torchsde``: ``∇H`` by ``torch.autograd.grad`` inside the drift (the
   idiomatic way), the default ``BrownianInterval``;
@@ -20,6 +21,11 @@ state. Variants (all run in one process, interleaved):
   plain Brownian motion (the fastest torchsde configuration we found);
 * ``torch_loop``: no torchsde, a hand-written Python loop with the
   hand-written gradient (a lower bound for eager PyTorch).
+
+Threads: ``--threads`` (``torch.set_num_threads``; one inter-op thread). On a
+machine shared with other jobs, set ``OMP_WAIT_POLICY=PASSIVE`` (the caller
+does): PyTorch's OpenMP workers otherwise spin at every barrier and a
+preempted worker makes each op wait, which made runs 10–50× slower here.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 
@@ -148,7 +155,8 @@ def run_torch_loop(sde, y0, n_steps, dt):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--weights", required=True, help=".npz with w0..wL, b0..bL, JR, sigma, x0, probe")
+    p.add_argument("--weights", required=True,
+                   help=".npz with w0..wL, b0..bL, JR, sigma, x0, probe")
     p.add_argument("--paths", type=int, default=4096)
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--dt", type=float, default=0.01)
@@ -189,19 +197,21 @@ def main(argv=None):
         "variants": {},
     }
     probe = torch.from_numpy(np.asarray(data["probe"], np.float32))
+    out["omp_wait_policy"] = os.environ.get("OMP_WAIT_POLICY", "(default)")
     out["drift_probe"] = sdes[False].f(0.0, probe).tolist()
     out["drift_probe_manual"] = sdes[True].f(0.0, probe).tolist()
     for name in names:
         t = time.perf_counter()
         runners[name](args.warmup_steps, args.warmup_steps * args.dt)
-        out["variants"][name] = {"warmup_s": time.perf_counter() - t, "times": []}
+        out["variants"][name] = {"warmup_s": time.perf_counter() - t, "times": [], "cpu": []}
     for r in range(args.repeats):
         for name in names[r % len(names):] + names[: r % len(names)]:
-            t = time.perf_counter()
+            c, t = time.process_time(), time.perf_counter()
             x, steps = runners[name](args.steps, t1)
             elapsed = time.perf_counter() - t
             rec = out["variants"][name]
             rec["times"].append(elapsed)
+            rec["cpu"].append(time.process_time() - c)
             rec["steps"] = int(steps)
             rec["final_mean"] = x.mean(0).tolist()
             rec["final_std"] = x.std(0).tolist()

@@ -42,3 +42,13 @@ __all__ = [
     "PHS", "SimulationError", "Trajectory", "calculus", "canonical_J", "coisotropy_residual",
     "enable_x64", "generator", "ito_correction", "schemes", "simulate", "systems",
 ]
+
+
+def __getattr__(name: str):
+    """``sphnn.nn`` (learning: models, losses, training) is imported on first use,
+    so that ``import sphnn`` does not pay for Optax and the networks."""
+    if name == "nn":
+        import importlib
+
+        return importlib.import_module(".nn", __name__)
+    raise AttributeError(f"module 'sphnn' has no attribute {name!r}")

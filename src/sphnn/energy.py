@@ -419,7 +419,8 @@ def _strong(ctx: _Context) -> PassivityReport:
         verdict = (
             f"Strongly passive on all {P} simulated paths: the stored energy H(X_t) − H(X_0) "
             f"never exceeded the energy supplied through the control port (largest excess "
-            f"{_g(margin)}, numerical allowance ≤ {_g(allow.max())}). With {P} paths the "
+            f"beyond the path's numerical energy error {_g(margin)}; that error ≤ "
+            f"{_g(allow.max())}). With {P} paths the "
             f"fraction of violating paths is below {_g(hi)} ({_pct(ctx.confidence)} "
             f"confidence).")
     else:
@@ -556,10 +557,11 @@ def _msp(ctx: _Context) -> PassivityReport:
             f"(at most {_g(inj_max)}).")
     else:
         verdict = f"Not mean-square passive: {structural[0]}; {structural[1]}."
+        reading = "Itô" if sys.convention == "ito" else "Stratonovich"
         if r_ok and coiso_ok and not drift_ok:
             verdict += (
                 f" These are the paper's sufficient conditions, but they do not suffice: read "
-                f"in the {'Itô' if sys.convention == 'ito' else 'Stratonovich'} sense the noise injects energy at rate "
+                f"in the {reading} sense the noise injects energy at rate "
                 f"∇Hᵀc + ½tr(ΣΣᵀ∇²H) up to {_g(inj_max)} (mean {_g(inj_mean)}; the Itô trace "
                 f"term alone up to {_g(trace_max)}), which coisotropy does not remove, so "
                 f"V_t = H(X_t) − ∫uᵀy ds is not a supermartingale (drift up to {_g(drift_max)}; "

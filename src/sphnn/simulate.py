@@ -203,23 +203,31 @@ def _run(scheme, sys, u_fn, x, bad, step0, n_save, save_every, t0, dt, key, fact
     step_fn = jax.vmap(lambda t, xi, dwi: scheme.step(sys, t, dt, xi, dwi, u_fn),
                        in_axes=(None, 0, 0))
 
+    def draw(k, inc):
+        if inc is not None:
+            return inc
+        if M:
+            return brownian_increments(key, k, (P, M), dt, factor, truncate)
+        return jnp.zeros((P, 0), x.dtype)
+
     def one_step(carry, k_inc):
-        x, bad = carry
+        # The increments and balance terms of an interval are summed in the
+        # carry, not stacked and summed afterwards: memory stays O(P·M), not
+        # O(save_every·P·M) (10 GB for agents_ring(10⁴) with save_every=1000).
+        x, bad, dw_sum, aux_sum = carry
         k, inc = k_inc
         t = t0 + k * dt
-        if inc is not None:
-            dW = inc
-        elif M:
-            dW = brownian_increments(key, k, (P, M), dt, factor, truncate)
-        else:
-            dW = jnp.zeros((P, 0), x.dtype)
+        dW = draw(k, inc)
         x_next, aux = step_fn(t, x, dW)
         aux = dict(aux)
         ok = jnp.all(jnp.isfinite(x_next), axis=-1)
         if "converged" in aux:
             ok = ok & aux.pop("converged")
         bad = jnp.where((bad < 0) & ~ok, k.astype(bad.dtype), bad)
-        return (x_next, bad), (dW, aux)
+        if keep:
+            dw_sum = dw_sum + dW
+        aux_sum = {name: aux_sum[name] + v for name, v in aux.items()}
+        return (x_next, bad, dw_sum, aux_sum), None
 
     def interval(carry, j):
         ks = step0 + j * save_every + jnp.arange(save_every)
@@ -227,13 +235,17 @@ def _run(scheme, sys, u_fn, x, bad, step0, n_save, save_every, t0, dt, key, fact
         if incs is not None:
             inc = jax.lax.dynamic_slice_in_dim(incs, j * save_every, save_every, axis=1)
             inc = inc.swapaxes(0, 1)
-        carry, (dW, aux) = jax.lax.scan(one_step, carry, (ks, inc))
-        out = (
-            carry[0],
-            dW.sum(0) if keep else None,
-            {k: v.sum(0) for k, v in aux.items()},
-        )
-        return carry, out
+        x, bad = carry
+        inc0 = None if inc is None else inc[0]
+        dW0 = jax.eval_shape(draw, ks[0], inc0)
+        aux0 = dict(jax.eval_shape(step_fn, t0, x, dW0)[1])
+        aux0.pop("converged", None)
+        dw_sum = jnp.zeros(dW0.shape, dW0.dtype) if keep else None
+        aux_sum = {name: jnp.zeros(v.shape, jnp.int32 if v.dtype == bool else v.dtype)
+                   for name, v in aux0.items()}
+        (x, bad, dw_sum, aux_sum), _ = jax.lax.scan(
+            one_step, (x, bad, dw_sum, aux_sum), (ks, inc))
+        return (x, bad), (x, dw_sum, aux_sum)
 
     (x, bad), (xs, dws, bals) = jax.lax.scan(interval, (x, bad), jnp.arange(n_save))
     return x, bad, xs, dws, bals

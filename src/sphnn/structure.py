@@ -111,6 +111,10 @@ class PHS(eqx.Module):
         between Itô and Stratonovich (:meth:`to_ito`, :meth:`to_stratonovich`).
     state_dim:
         Needed only when ``J`` is a callable.
+    parts:
+        ``{name: (start, stop)}`` state slices of the subsystems of an
+        interconnection (:func:`sphnn.interconnect`); simulated trajectories
+        carry it as ``meta["parts"]`` for ``traj.part(name)``.
     validate:
         Check the structure at a probe state on construction (skipped under
         tracing).

@@ -10,11 +10,28 @@ training and evaluation.
 """
 
 from .data import Batch, Dataset, generate, load_trajectories, make_batch, sample_indices, uniform
-from .evaluate import (diffusion_error, energy_mse, evaluate, law_comparison, mae_over_time,
-                       rollout, state_mse)
-from .losses import (LOSSES, Loss, coisotropy_penalty, drift_diffusion_loss, gaussian_nll_loss,
-                     midpoint_step, qp_loss, rk4_loss, rollout_midpoint, ver_loss)
-from .models import HNN, MLPField, MODELS, PHNN, LearnedModel, StochasticPHNN
+from .evaluate import (
+                       diffusion_error,
+                       energy_mse,
+                       evaluate,
+                       law_comparison,
+                       mae_over_time,
+                       rollout,
+                       state_mse,
+)
+from .losses import (
+                       LOSSES,
+                       Loss,
+                       coisotropy_penalty,
+                       drift_diffusion_loss,
+                       gaussian_nll_loss,
+                       midpoint_step,
+                       qp_loss,
+                       rk4_loss,
+                       rollout_midpoint,
+                       ver_loss,
+)
+from .models import HNN, MODELS, PHNN, LearnedModel, MLPField, StochasticPHNN
 from .train import CheckpointError, FitResult, fit, load, save
 
 __all__ = [

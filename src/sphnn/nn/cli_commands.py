@@ -137,7 +137,8 @@ def train(
         if not overwrite:
             raise FileExistsError(f"{out} exists and is not empty; pass --force to replace it")
         shutil.rmtree(out)
-    enable_x64(x64)
+    if x64:  # never switch it off: the caller's process may rely on float64
+        enable_x64(True)
     key = jax.random.key(seed)
     k_data, k_test, k_model, k_eval = jax.random.split(key, 4)
     params = dict(settings or {})
@@ -216,7 +217,8 @@ def evaluate_dir(directory: Path, *, log=print) -> dict:
         cfg = json.loads(cfg_path.read_text())
     except json.JSONDecodeError as err:
         raise CheckpointError(f"{cfg_path} is not valid JSON (corrupt?): {err}") from err
-    enable_x64(cfg.get("dtype") == "float64")
+    if cfg.get("dtype") == "float64":
+        enable_x64(True)
     model = load(directory)
     test_path = directory / "test.npz"
     if not test_path.exists():
@@ -240,7 +242,7 @@ def metrics_rows(metrics: dict) -> list[tuple[str, str]]:
     names = [("model", "model"), ("state_mse", "state MSE (test rollout)"),
              ("energy_mse", "energy MSE"), ("mae", "mean absolute error"),
              ("mean_state_mse", "state MSE of the mean path"), ("best_val_loss", "best val loss"),
-             ("train_time_s", "training time [s]"), ("n_params", "parameters"),
+             ("train_time_s", "training time (s)"), ("n_params", "parameters"),
              ("n_test", "test trajectories"), ("stopped", "training stopped")]
     rows = []
     for key, label in names:

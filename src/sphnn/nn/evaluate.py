@@ -93,7 +93,7 @@ def rollout(
 
 def _uniform(t):
     dts = np.diff(np.asarray(t))
-    if not np.allclose(dts, dts[0], rtol=1e-6):
+    if not np.allclose(dts, dts[0], rtol=1e-4, atol=0.0):
         raise ValueError("this rollout needs a uniform time grid (use method='diffrax')")
     return dts
 

@@ -22,7 +22,9 @@ class AbstractScheme(eqx.Module):
     ``step(system, t, h, x, dW, control)`` returns ``(x_next, aux)`` where ``aux``
     is a dict of per-step scalars: an implicit scheme reports ``"converged"``
     and its discrete energy balance terms (``"dissipated"``, ``"supplied"``,
-    ``"noise"``); an explicit scheme returns ``{}``. ``control(t, x)`` is the
+    ``"injected"``, ``"noise"``, and ``"supplied_noise"`` with control
+    drivers; see :mod:`sphnn.schemes.collocation`); an explicit scheme
+    returns ``{}``. ``control(t, x)`` is the
     input (the system's default input when the simulation is given none).
     """
 
