@@ -80,8 +80,8 @@ def test_sphnn_training_from_cli_reports_sigma(tmp_path):
     out = tmp_path / "s"
     res = runner.invoke(app, ["train", "--system", "mass_spring", "--set", "sigma=0.2",
                               "--set", "c=0.3", "--model", "sphnn", "--loss", "dd",
-                              "--centred", "--steps", "300", "--n-traj", "8", "--n-test", "4",
-                              "--t1", "10", "--out", str(out)])
+                              "--centred", "--steps", "300", "--n-traj", "8", "--n-test", "2",
+                              "--t1", "6", "--out", str(out)])
     assert res.exit_code == 0, res.output
     metrics = json.loads((out / "metrics.json").read_text())
     assert "sigma" in metrics and "law" in metrics

@@ -1,5 +1,6 @@
 """sphnn.nn.models: structure by construction, and every model is an SPHS."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -19,19 +20,24 @@ def test_R_symmetric_psd_and_projected_sigma_coisotropic(seed):
                               state_dependent_noise=True, coisotropic=True, init_noise=0.5,
                               key=jax.random.key(seed))
     xs = _states(seed + 10, n=4)
-    R = jax.vmap(model.R_matrix)(xs)
+
+    @eqx.filter_jit
+    def pieces(model, xs):
+        R = jax.vmap(model.R_matrix)(xs)
+        S = jax.vmap(model.diffusion, in_axes=(None, 0))(0.0, xs)
+        g = jax.vmap(jax.grad(model.hamiltonian))(xs)
+        return R, S, jnp.einsum("bi,bij->bj", g, S)
+
+    R, S, resid = pieces(model, xs)
     assert float(jnp.max(jnp.abs(R - R.transpose(0, 2, 1)))) == 0.0
     assert float(jnp.min(jnp.linalg.eigvalsh(R))) >= -1e-12
-    S = jax.vmap(model.diffusion, in_axes=(None, 0))(0.0, xs)
-    g = jax.vmap(jax.grad(model.hamiltonian))(xs)
-    resid = jnp.einsum("bi,bij->bj", g, S)
     assert float(jnp.max(jnp.abs(resid))) < 1e-6
     # the projection is not trivial: the noise is still there
     assert float(jnp.min(jnp.linalg.norm(S, axis=(1, 2)))) > 1e-2
     # the system's own coisotropy residual agrees
     sys = model.as_system()
-    assert float(jnp.max(jnp.abs(jax.vmap(lambda x: sphnn.coisotropy_residual(sys, x))(xs)))) \
-        < 1e-6
+    z = jax.jit(jax.vmap(lambda x: sphnn.coisotropy_residual(sys, x)))(xs)
+    assert float(jnp.max(jnp.abs(z))) < 1e-6
 
 
 def test_phnn_dissipative_structure_and_system():
@@ -57,9 +63,6 @@ def test_phnn_dissipative_structure_and_system():
 
 def test_free_damping_can_fail_validation():
     model = nn.PHNN(2, width=8, damping="free", key=jax.random.key(0))
-    model = jax.tree_util.tree_map(lambda a: a, model)
-    import equinox as eqx
-
     injecting = eqx.tree_at(lambda m: m.N_param, model, jnp.array([[0.5]]))
     with pytest.raises(ValueError, match="positive semi-definite"):
         injecting.as_system(validate=True)

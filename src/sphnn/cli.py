@@ -126,23 +126,39 @@ def simulate(
 @user_errors
 def demo(
     out_dir: Path = typer.Option(Path("sphnn-demo"), "--out", help="output folder"),
-    paths: int = typer.Option(1000, "--paths", help="number of Monte Carlo paths"),
-    force: bool = typer.Option(False, "--force", help="overwrite an existing output folder"),
+    fast: bool = typer.Option(False, "--fast", help="the smallest setting (seconds, for tests)"),
+    force: bool = typer.Option(False, "--force", help="replace an existing output folder"),
+    seed: int = typer.Option(0, "--seed", help="seed of every jax.random key"),
 ):
-    """Simulate the damped stochastic mass-spring, compare E[H] with its exact
-    value and write a phase portrait."""
+    """Simulate a stochastic damped oscillator, print its energy ledger and
+    passivity verdicts, learn a StochasticPHNN from its paths, compare it with
+    the truth and write an HTML report."""
+    from . import enable_x64
     from .demo import run_demo
 
-    result = run_demo(out_dir, n_paths=paths, force=force)
-    table = Table(title=f"damped stochastic mass-spring, {paths} paths (Euler–Maruyama)")
-    for col in ("t", "E[H] Monte Carlo", "± 1 s.e.", "E[H] exact", "|z|"):
+    enable_x64(True)
+    r = run_demo(out_dir, fast=fast, force=force, seed=seed)
+    table = Table(title="E[H(X_t)]: Monte Carlo vs exact (second-moment ODE)")
+    for col in ("t", "Monte Carlo", "± 1 s.e.", "exact"):
         table.add_column(col, justify="right")
-    for row in result["rows"]:
-        z = abs(row["mc"] - row["exact"]) / row["se"] if row["se"] > 0 else 0.0
+    for row in r["rows"]:
         table.add_row(f"{row['t']:.1f}", f"{row['mc']:.5f}", f"{row['se']:.5f}",
-                      f"{row['exact']:.5f}", f"{z:.2f}")
+                      f"{row['exact']:.5f}")
     out.print(table)
-    out.print(f"figures: {result['figure']}, metrics: {result['metrics']}")
+    ledger = Table(title="energy ledger at t = T (mean over paths)")
+    for k in r["ledger"]:
+        ledger.add_column(k, justify="right")
+    ledger.add_row(*(f"{v:.4g}" for v in r["ledger"].values()))
+    out.print(ledger)
+    for kind, report in r["verdicts"].items():
+        out.print(f"[bold]{kind}[/]: {report.verdict}")
+    claims = Table(title="learned StochasticPHNN vs the truth")
+    for col in ("check", "truth", "measured", "verdict"):
+        claims.add_column(col)
+    for c in r["claims"]:
+        claims.add_row(c.claim, c.paper, c.measured, {True: "ok", False: "NO", None: "?"}[c.holds])
+    out.print(claims)
+    out.print(f"report: {r['index']} ({r['wall_time_s']:.0f} s)")
 
 
 @app.command()

@@ -100,3 +100,27 @@ def bars(labels, values, path, *, ylabel: str, title: str) -> Path:
     ax.set_title(title)
     ax.set_ylim(0, max(1.0, max(values) * 1.1))
     return _save(fig, path)
+
+
+def training_curves(histories, path, *, title: str, labels=None) -> Path:
+    """Training and validation loss over steps (log scale) of one ``fit`` history
+    or several (``histories`` a dict label -> history, or one history)."""
+    if "step" in histories:
+        histories = {labels or "model": histories}
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), constrained_layout=True)
+    for label, h in histories.items():
+        (line,) = ax.plot(h["step"], h["train_loss"], label=f"{label} (train)")
+        val = np.asarray(h.get("val_loss", []), dtype=float)
+        if val.size and np.isfinite(val).any():
+            ax.plot(h["step"], val, ls="--", color=line.get_color(), label=f"{label} (validation)")
+    ax.set_yscale("symlog", linthresh=1e-6) if _has_nonpositive(histories) else ax.set_yscale("log")
+    ax.set_xlabel("optimiser step")
+    ax.set_ylabel("loss")
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=8)
+    return _save(fig, path)
+
+
+def _has_nonpositive(histories) -> bool:
+    values = [np.asarray(h["train_loss"], float) for h in histories.values()]
+    return any((v <= 0).any() for v in values if v.size)
