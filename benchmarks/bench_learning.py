@@ -102,7 +102,8 @@ def run_phlearn(parts, setup, seed, workdir: Path) -> dict | None:
     arrays["config"] = np.asarray(json.dumps(cfg))
     inp, outp = workdir / "phlearn_in.npz", workdir / "phlearn_out.npz"
     np.savez(inp, **arrays)
-    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    # passive OpenMP waiting: on a shared machine spinning workers slow torch 10-50x
+    env = {**os.environ, "PYTHONWARNINGS": "ignore", "OMP_WAIT_POLICY": "PASSIVE"}
     proc = subprocess.run([str(PEERS_PY), str(HERE / "peers" / "phlearn_learning.py"),
                            str(inp), str(outp)], env=env, capture_output=True, text=True)
     if proc.returncode:

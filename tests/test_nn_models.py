@@ -142,3 +142,16 @@ def test_config_rebuilds_skeleton():
                             if isinstance(a, jax.Array)]
         assert shapes(again) == shapes(model)
         assert model.n_params() > 0
+
+
+def test_coisotropy_penalty_vanishes_only_for_the_projected_model():
+    xs = _states(5)
+    batch = nn.Batch(t=jnp.zeros(xs.shape[0]), x=xs, x_next=xs, dt=jnp.full(xs.shape[0], 0.1))
+    penalty = nn.coisotropy_penalty(2.0)
+    kw = dict(width=8, init_noise=0.3, key=jax.random.key(6))
+    projected = float(penalty(nn.StochasticPHNN(2, coisotropic=True, **kw), batch))
+    plain = nn.StochasticPHNN(2, **kw)
+    raw = float(penalty(plain, batch))
+    g = jax.vmap(jax.grad(plain.hamiltonian))(xs)
+    by_hand = 2.0 * float(jnp.mean(jnp.sum((g @ plain.raw_noise(None)) ** 2, -1)))
+    assert projected < 1e-20 and raw == pytest.approx(by_hand, rel=1e-12) and raw > 1e-4

@@ -124,3 +124,127 @@ def training_curves(histories, path, *, title: str, labels=None) -> Path:
 def _has_nonpositive(histories) -> bool:
     values = [np.asarray(h["train_loss"], float) for h in histories.values()]
     return any((v <= 0).any() for v in values if v.size)
+
+
+# ------------------------------------------- learned models (mass-spring, undamped)
+def loss_curves(histories: dict, path, *, floors: dict | None = None, styles: dict | None = None,
+                title: str = "training curves", ylabel: str = "loss") -> Path:
+    """Training (solid) and validation (dashed) loss per model on a log axis;
+    ``histories[label]`` has ``step``, ``train_loss``, ``val_loss`` (as
+    :func:`sphnn.nn.fit` returns); ``styles[label]`` may give ``color`` and
+    ``marker``; ``floors[text] = value`` draws dotted reference levels."""
+    fig, ax = plt.subplots(figsize=(6.6, 4.4), constrained_layout=True)
+    for label, h in histories.items():
+        step = np.asarray(h["step"])
+        st = {k: v for k, v in (styles or {}).get(label, {}).items() if k in ("color", "marker")}
+        st.setdefault("markevery", max(1, len(step) // 8))
+        (line,) = ax.plot(step, np.asarray(h["train_loss"], float), lw=1.5, ms=4,
+                          label=f"{label}: train", **st)
+        val = np.asarray(h["val_loss"], float)
+        if np.isfinite(val).any():
+            ax.plot(step, val, lw=1.2, ls="--", ms=4, label=f"{label}: validation",
+                    **{**st, "color": line.get_color(), "markerfacecolor": "none"})
+    for k, (text, value) in enumerate((floors or {}).items()):
+        ax.axhline(value, color="0.35", lw=0.9, ls=":")
+        ax.annotate(text, (1.0, value), xycoords=("axes fraction", "data"),
+                    xytext=(-4, 3 + 8 * (k % 2)), textcoords="offset points", ha="right",
+                    fontsize=7, color="0.3")
+    ax.set_yscale("log")
+    ax.set_xlabel("optimiser step")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=7, ncol=2)
+    return _save(fig, path)
+
+
+def phase_curves(series: dict, path, *, labels=("q", "p"), styles: dict | None = None,
+                 title: str = "phase portrait", equal: bool = True) -> Path:
+    """Curves ``series[label] = (T, 2)`` in the plane (truth and models), with
+    the common start marked."""
+    fig, ax = plt.subplots(figsize=(5.6, 5.0), constrained_layout=True)
+    first = None
+    for label, xy in series.items():
+        xy = np.asarray(xy)
+        first = xy[0] if first is None else first
+        ax.plot(xy[:, 0], xy[:, 1], label=label, **{"lw": 1.0, **(styles or {}).get(label, {})})
+    if first is not None:
+        ax.plot(first[0], first[1], "o", color="tab:red", ms=5, label="start", zorder=5)
+    if equal:
+        ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel(labels[0])
+    ax.set_ylabel(labels[1])
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=7)
+    return _save(fig, path)
+
+
+def states_vs_time(t, series: dict, path, *, labels=("q", "p"), styles: dict | None = None,
+                   title: str = "states vs time") -> Path:
+    """One panel per state component: ``series[label] = (T, n)``."""
+    n = len(labels)
+    fig, axes = plt.subplots(n, 1, figsize=(7.2, 2.3 * n + 0.6), sharex=True,
+                             constrained_layout=True)
+    axes = np.atleast_1d(axes)
+    for label, x in series.items():
+        x = np.asarray(x)
+        for j, ax in enumerate(axes):
+            ax.plot(t, x[:, j], label=label, **{"lw": 1.0, **(styles or {}).get(label, {})})
+    for j, ax in enumerate(axes):
+        ax.set_ylabel(labels[j])
+    axes[-1].set_xlabel("time t")
+    axes[0].legend(loc="upper right", fontsize=7, ncol=2)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def curves_vs_time(t, series: dict, path, *, bands: dict | None = None, ylabel: str,
+                   title: str, logy: bool = False, styles: dict | None = None,
+                   hline: float | None = None) -> Path:
+    """Like :func:`energy_vs_time` with per-curve ``styles``, an optional log
+    axis and a dotted reference level ``hline``."""
+    fig, ax = plt.subplots(figsize=(6.6, 4.2), constrained_layout=True)
+    if hline is not None:
+        ax.axhline(hline, color="0.4", lw=0.8, ls=":")
+    for label, values in series.items():
+        (line,) = ax.plot(t, np.asarray(values), label=label,
+                          **{"lw": 1.2, **(styles or {}).get(label, {})})
+        if bands and label in bands:
+            lo, hi = bands[label]
+            ax.fill_between(t, np.asarray(lo), np.asarray(hi), color=line.get_color(), alpha=0.2)
+    if logy:
+        ax.set_yscale("log")
+    ax.set_xlabel("time t")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=7)
+    return _save(fig, path)
+
+
+def sigma_comparison(components, true, learned: dict, path, *, title: str,
+                     ylabel: str = "noise amplitude √(ΣΣᵀ)ᵢᵢ", colors: dict | None = None) -> Path:
+    """Grouped bars: for each state component, the noise amplitude of each
+    model (the mean over a set of states; the whiskers span min to max), with
+    the true value as a black line across the group. ``learned[label] = (k, n)``;
+    ``colors[label]`` optional."""
+    fig, ax = plt.subplots(figsize=(6.6, 4.0), constrained_layout=True)
+    n = len(components)
+    width = 0.8 / max(1, len(learned))
+    pos = np.arange(n)
+    for k, (label, vals) in enumerate(learned.items()):
+        vals = np.asarray(vals, float)
+        mean = vals.mean(0)
+        err = np.stack([mean - vals.min(0), vals.max(0) - mean])
+        ax.bar(pos - 0.4 + (k + 0.5) * width, mean, width, yerr=err, capsize=3, label=label,
+               color=(colors or {}).get(label), ecolor="0.3")
+    true = np.asarray(true, float)
+    ax.hlines(true, pos - 0.45, pos + 0.45, colors="k", lw=2.5, label="true", zorder=5)
+    for x, v in zip(pos, true, strict=True):
+        ax.annotate(f"true {v:g}", (x, v), xytext=(0, 4), textcoords="offset points",
+                    ha="center", fontsize=7)
+    top = ax.get_ylim()[1]
+    ax.set_ylim(-0.03 * top, top)
+    ax.set_xticks(pos, components)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=7)
+    return _save(fig, path)

@@ -292,7 +292,7 @@ def fit(
                     break
                 best_train = min(best_train, train)
             score = val if val_eval is not None else train
-            if math.isfinite(score) and score < best[0]:
+            if math.isfinite(score) and (score < best[0] or val_eval is None):
                 best = (score, params, done)
                 if checkpoint_dir is not None:
                     save(checkpoint_dir, eqx.combine(params, static), config=config)
