@@ -112,7 +112,8 @@ def run_demo(out_dir, *, fast: bool = False, force: bool = False, seed: int = 0,
             t, {k: np.asarray(v).mean(0) for k, v in ledger.as_dict().items()
                 if k in ("stored", "dissipated", "injected", "martingale", "residual")},
             figures / "energy_ledger.png", ylabel="cumulative energy (mean over paths)",
-            zero_line=True, title="energy ledger: stored = dissipated + injected + martingale + residual"),
+            zero_line=True,
+            title="energy ledger: stored = dissipated + injected + martingale + residual"),
         plots.energy_vs_time(
             t, {"true E[q]": x_true[:, :, 0].mean(0), "learned E[q]": x_model[:, :, 0].mean(0),
                 "true Var[p]": x_true[:, :, 1].var(0), "learned Var[p]": x_model[:, :, 1].var(0)},

@@ -223,7 +223,8 @@ def curves_vs_time(t, series: dict, path, *, bands: dict | None = None, ylabel: 
 def sigma_comparison(components, true, learned: dict, path, *, title: str,
                      ylabel: str = "noise amplitude √(ΣΣᵀ)ᵢᵢ", colors: dict | None = None) -> Path:
     """Grouped bars: for each state component, the noise amplitude of each
-    model (the mean over a set of states; the whiskers span min to max), with
+    model (the mean over a set of states; the whiskers span the 10th to 90th
+    percentiles), with
     the true value as a black line across the group. ``learned[label] = (k, n)``;
     ``colors[label]`` optional."""
     fig, ax = plt.subplots(figsize=(6.6, 4.0), constrained_layout=True)
@@ -233,7 +234,8 @@ def sigma_comparison(components, true, learned: dict, path, *, title: str,
     for k, (label, vals) in enumerate(learned.items()):
         vals = np.asarray(vals, float)
         mean = vals.mean(0)
-        err = np.stack([mean - vals.min(0), vals.max(0) - mean])
+        lo, hi = np.percentile(vals, [10, 90], axis=0)
+        err = np.clip(np.stack([mean - lo, hi - mean]), 0, None)
         ax.bar(pos - 0.4 + (k + 0.5) * width, mean, width, yerr=err, capsize=3, label=label,
                color=(colors or {}).get(label), ecolor="0.3")
     true = np.asarray(true, float)
@@ -247,4 +249,26 @@ def sigma_comparison(components, true, learned: dict, path, *, title: str,
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.legend(loc="best", fontsize=7)
+    return _save(fig, path)
+
+
+# ------------------------------------------------------- arm and Duffing experiments
+def poincare_sections(sections: dict, path, *, labels=("q", "p"), title: str,
+                      colors: dict | None = None, marker_size: float = 1.0) -> Path:
+    """Side-by-side scatter plots of Poincaré sections on common axes:
+    ``sections[label] = (k, 2)`` points ``(q, p)`` at the strobe times."""
+    n = max(1, len(sections))
+    fig, axes = plt.subplots(1, n, figsize=(4.4 * n + 0.4, 4.4), sharex=True, sharey=True,
+                             constrained_layout=True)
+    axes = np.atleast_1d(axes)
+    for ax, (label, pts) in zip(axes, sections.items(), strict=False):
+        pts = np.asarray(pts, float).reshape(-1, 2)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        ax.scatter(pts[:, 0], pts[:, 1], s=marker_size, lw=0, alpha=0.6,
+                   color=(colors or {}).get(label, "k"), label=f"{label} ({len(pts)} points)")
+        ax.set_xlabel(labels[0])
+        ax.set_title(label)
+        ax.legend(loc="upper right", fontsize=7, markerscale=6)
+    axes[0].set_ylabel(labels[1])
+    fig.suptitle(title)
     return _save(fig, path)

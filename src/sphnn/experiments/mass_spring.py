@@ -161,12 +161,14 @@ def run(ctx: Context) -> Result:
     # ------------------------------------------------------------ evaluation
     # Rollouts from n_eval fresh initial states of the training distribution
     # (the test split holds only 10 % of the trajectories); drift and noise
-    # errors at these trajectories' states (where the data live) and on a grid.
+    # errors at the states of SDE paths from the same initial states (where
+    # the stochastic data live) and on a grid.
     ev = nn.generate(det_sys, n_eval, t1, dt, key=ctx.key(3))
+    ev_sde = nn.generate(sde_sys, n_eval, t1, dt, key=ctx.key(3), substeps=substeps)
     t = np.asarray(ev.t[0])
     x0 = ev.x[:, 0]
     truth = ev.x
-    X = ev.x.reshape(-1, 2)
+    X = ev_sde.x.reshape(-1, 2)
     Xg = grid_states(1.0, grid_n)
     flows = {k: nn.rollout(m if not m.is_stochastic else _Flow(m), x0, t)
              for k, m in models.items()}
@@ -233,7 +235,8 @@ def run(ctx: Context) -> Result:
         floors[f"σ²/Δt = {sigma**2 / dt:g} (noise floor of L_qp on noisy FD)"] = sigma**2 / dt
     figs.append(plots.loss_curves(
         {k: r.history for k, r in fits.items()}, ctx.figures / "training_curves.png",
-        floors=floors, styles=styles,
+        floors=floors, styles={**styles, "DDpHNN (L_DD centred)": {"color": "tab:green",
+                                                                   "marker": "x"}},
         title="training curves: L_qp and L_DDpHNN (dashed: validation)"))
     main = ("truth", qp_name, dd_name)
     show = {"truth": truth[0], **{k: flows[k][0] for k in (qp_name, dd_name)}}
@@ -260,7 +263,8 @@ def run(ctx: Context) -> Result:
     figs.append(plots.sigma_comparison(
         ["σ on q", "σ on p"], true_amp, learned_amp, ctx.figures / "sigma_learned_vs_true.png",
         colors={k: v.get("color") for k, v in styles.items()} | {optimum_name: "0.7"},
-        title=f"learned vs true noise at the states of {n_eval} evaluation trajectories"))
+        title=f"learned vs true noise at the states of {n_eval} new SDE paths "
+              "(whiskers: 10–90 %)"))
 
     # ----------------------------------------------------------------- claims
     qp, ddm = per_model[qp_name], per_model[dd_name]
@@ -285,7 +289,7 @@ def run(ctx: Context) -> Result:
               f"{raw_optimum[:, 1].mean():.3f})"),
         Claim("L_DDpHNN learns the drift as well as L_qp",
               "drift learning is left intact by the diffusion term",
-              f"relative drift error at the evaluation states: DDpHNN "
+              f"relative drift error at the states of {n_eval} new SDE paths: DDpHNN "
               f"{ddm['drift_rel_error']:.3f}, PHNN (L_qp) {qp['drift_rel_error']:.3f}; "
               f"Euler-mean bias at Δt = {dt:g}: {euler_bias:.3f}" + (
                   f"; centred DDpHNN "
