@@ -77,13 +77,6 @@ class Trajectory(eqx.Module):
     def save(self, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
         """Write ``path`` (``.npz``). Refuses to replace an existing file unless
         ``overwrite=True``; written atomically (temporary file, then rename)."""
-        path = Path(path)
-        if path.suffix != ".npz":
-            raise ValueError(f"path must end in .npz, got {str(path)!r}")
-        if path.exists() and not overwrite:
-            raise FileExistsError(
-                f"{path} exists; pass overwrite=True (CLI: --force) to replace it"
-            )
         arrays = {"t": np.asarray(self.t), "x": np.asarray(self.x)}
         for field in ("u", "y", "dW"):
             value = getattr(self, field)
@@ -91,18 +84,8 @@ class Trajectory(eqx.Module):
                 arrays[field] = np.asarray(value)
         for k, v in (self.balance or {}).items():
             arrays[f"balance__{k}"] = np.asarray(v)
-        meta = {**self.meta, "format_version": FORMAT_VERSION}
-        arrays["meta"] = np.asarray(json.dumps(meta, default=_json_default))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(suffix=".npz", dir=path.parent)
-        os.close(fd)
-        try:
-            np.savez(tmp, **arrays)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
-        return path
+        return save_npz(path, arrays, {**self.meta, "format_version": FORMAT_VERSION},
+                        overwrite=overwrite)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Trajectory:
@@ -134,6 +117,29 @@ class Trajectory(eqx.Module):
             t=contents["t"], x=contents["x"], u=contents.get("u"), y=contents.get("y"),
             dW=contents.get("dW"), balance=balance or None, meta=meta,
         )
+
+
+def save_npz(path: str | os.PathLike, arrays: dict, meta: dict, *, overwrite: bool) -> Path:
+    """Write ``arrays`` and a JSON ``meta`` string to ``path`` (``.npz``, no pickle).
+
+    Refuses to replace an existing file unless ``overwrite``; written to a
+    temporary file and renamed, so a crash never leaves half a file."""
+    path = Path(path)
+    if path.suffix != ".npz":
+        raise ValueError(f"path must end in .npz, got {str(path)!r}")
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; pass overwrite=True (CLI: --force) to replace it")
+    arrays = {**arrays, "meta": np.asarray(json.dumps(meta, default=_json_default))}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".npz", dir=path.parent)
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
 
 
 def _json_default(obj):

@@ -190,6 +190,14 @@ def divergence(system, x0, t1, dt, key, eps=1e-6):
     return np.asarray(a.t[0]), np.abs(np.asarray(a.x - b.x)).mean(axis=(0, 2))
 
 
+def short_keys(obj):
+    """Metrics keyed ``phnn`` / ``mlp`` instead of the figure labels."""
+    names = {PHNN_LABEL: "phnn", MLP_LABEL: "mlp"}
+    if isinstance(obj, dict):
+        return {names.get(k, k): short_keys(v) for k, v in obj.items()}
+    return obj
+
+
 def _fmt(v) -> str:
     return "diverged" if not np.isfinite(v) else f"{v:.3g}"
 
@@ -358,7 +366,7 @@ def run(ctx: Context) -> Result:
               f"'low' taken as MAE(t = {t_long:g}) < {low_threshold:.0%} of mean|x|"),
     ]
 
-    metrics = {
+    metrics = short_keys({
         "train_seconds": round(train_seconds, 2),
         "training": {
             "best_val_vf_mse": {PHNN_LABEL: best_p, MLP_LABEL: best_m},
@@ -384,7 +392,7 @@ def run(ctx: Context) -> Result:
                                                                              t_short),
         },
         "mae_t": {k: v[:: max(1, round(1.0 / dt))].tolist() for k, v in maes.items()},
-    }
+    })
     config = {
         "system": {"name": "robot_arm", **dict(system.params)},
         "data": {"n_traj": n_traj, "split": [0.8, 0.2], "x0": f"uniform[-{amp:g}, {amp:g}]^6",

@@ -104,6 +104,7 @@ def run(ctx: Context) -> Result:
     c = ctx.setting("c", 0.3, 0.3)
     sigma = ctx.setting("sigma", 0.1, 0.1)
     substeps = ctx.setting("substeps", 10, 10)
+    scheme = ctx.setting("scheme", "euler_maruyama", "euler_maruyama")
     steps = ctx.setting("steps", 1500, 10000)
     width = ctx.setting("width", 32, 64)
     depth = ctx.setting("depth", 2, 2)
@@ -122,7 +123,7 @@ def run(ctx: Context) -> Result:
     sde_sys = mass_spring(c=c, sigma=sigma)
     key = ctx.key(0)  # one key: both data sets start from the same initial states
     det = nn.generate(det_sys, n_traj, t1, dt, key=key)
-    sto = nn.generate(sde_sys, n_traj, t1, dt, key=key, substeps=substeps)
+    sto = nn.generate(sde_sys, n_traj, t1, dt, key=key, substeps=substeps, scheme=scheme)
     d_train, d_val, d_test = det.split((0.8, 0.1, 0.1), seed=ctx.seed)
     s_train, s_val, s_test = sto.split((0.8, 0.1, 0.1), seed=ctx.seed)
 
@@ -164,7 +165,8 @@ def run(ctx: Context) -> Result:
     # errors at the states of SDE paths from the same initial states (where
     # the stochastic data live) and on a grid.
     ev = nn.generate(det_sys, n_eval, t1, dt, key=ctx.key(3))
-    ev_sde = nn.generate(sde_sys, n_eval, t1, dt, key=ctx.key(3), substeps=substeps)
+    ev_sde = nn.generate(sde_sys, n_eval, t1, dt, key=ctx.key(3), substeps=substeps,
+                         scheme=scheme)
     t = np.asarray(ev.t[0])
     x0 = ev.x[:, 0]
     truth = ev.x
@@ -216,7 +218,8 @@ def run(ctx: Context) -> Result:
     x_show = x0[0]
     sde_dt = dt / substeps
     true_paths = simulate(sde_sys, jnp.broadcast_to(x_show, (sde_paths, 2)), t1, sde_dt,
-                          key=ctx.key(10), save_every=substeps, keep_increments=False).x
+                          key=ctx.key(10), scheme=scheme, save_every=substeps,
+                          keep_increments=False).x
     sde_H = {"true SDE": np.asarray(H(true_paths))}
     for i, (k, m) in enumerate((k, m) for k, m in models.items() if m.is_stochastic):
         xs = nn.rollout(m, x_show[None], t, key=ctx.key(11 + i), paths_per_state=sde_paths,
@@ -337,7 +340,8 @@ def run(ctx: Context) -> Result:
     }
     config = {
         "system": {"name": "mass_spring", "m": 1.0, "k": 1.0, "c": c, "sigma": sigma},
-        "n_traj": n_traj, "t1": t1, "dt": dt, "substeps": substeps, "x0": "uniform[-1, 1]^2",
+        "n_traj": n_traj, "t1": t1, "dt": dt, "substeps": substeps, "scheme": scheme,
+        "x0": "uniform[-1, 1]^2",
         "split": [0.8, 0.1, 0.1], "steps": steps, "width": width, "depth": depth,
         "activation": "tanh", "batch_size": batch_size, "lr": lr, "schedule": "cosine",
         "eval_every": eval_every, "lam": lam, "alpha": alpha, "sde_paths": sde_paths,
@@ -346,7 +350,7 @@ def run(ctx: Context) -> Result:
         "models": {k: {"class": type(m).__name__, "loss": losses[k], **m.config()}
                    for k, m in models.items()},
         "data": {"qp": "noise-free system, exact derivatives",
-                 "dd": f"Euler–Maruyama paths, {substeps} substeps per Δt, increments only",
+                 "dd": f"{scheme} paths, {substeps} substeps per Δt, increments only",
                  "noisy FD": "the dd paths' forward differences"},
     }
     summary = (

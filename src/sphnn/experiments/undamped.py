@@ -18,11 +18,18 @@ learned by
   (``damped_variant``) the mass-spring DDpHNN with a learned ``R = LLᵀ ⪰ 0``.
 
 Data as in ``mass-spring`` (x₀ ~ U[−1, 1]², t ∈ [0, 30], Δt = 0.1): exact
-derivatives of the noise-free spring for ``L_qp``; Euler–Maruyama paths with
-``σ = 0.1`` on p (10 substeps per Δt), increments only, for ``L_DDpHNN``
-(centred second moment by default, see ``mass-spring``: the drift part is the
-paper's). Every model's noise-free flow (16 RK4 steps per Δt; for the
-stochastic models their Itô drift) is rolled out from unseen initial states
+derivatives of the noise-free spring for ``L_qp``; SDE paths with ``σ = 0.1``
+on p, increments only, for ``L_DDpHNN`` (centred second moment by default, see
+``mass-spring``: the drift part is the paper's). The paths are simulated by
+the implicit midpoint scheme (10 substeps per Δt; for additive noise the Itô
+and Stratonovich readings agree), not Euler–Maruyama: on an undamped
+oscillator EM multiplies the energy by ``1 + h²`` per step (measured: E[H]
+0.81 instead of 0.65 at t = 30 from H₀ = 0.5 with h = 0.01), an energy drift of
+the *data* that would be confused with the models'. The stochastic models'
+SDE paths use the same scheme (their noise is constant).
+
+Every model's noise-free flow (16 RK4 steps per Δt; for the stochastic models
+their Itô drift) is rolled out from unseen initial states
 to ``t = 100`` and the *true* energy along it is measured: the relative drift
 is ``|⟨H⟩_last period − ⟨H⟩_first period| / ⟨H⟩_first period`` (aggregated
 over the initial states), which ignores the bounded oscillation of a model
@@ -101,6 +108,7 @@ def run(ctx: Context) -> Result:
     dt = ctx.setting("dt", 0.1, 0.1)
     sigma = ctx.setting("sigma", 0.1, 0.1)
     substeps = ctx.setting("substeps", 10, 10)
+    scheme = ctx.setting("scheme", "midpoint", "midpoint")
     t_long = ctx.setting("t_long", 100.0, 100.0)
     steps = ctx.setting("steps", 1500, 10000)
     width = ctx.setting("width", 32, 64)
@@ -119,7 +127,7 @@ def run(ctx: Context) -> Result:
     sde_sys = mass_spring(c=0.0, sigma=sigma)
     key = ctx.key(0)
     det = nn.generate(det_sys, n_traj, t1, dt, key=key)
-    sto = nn.generate(sde_sys, n_traj, t1, dt, key=key, substeps=substeps)
+    sto = nn.generate(sde_sys, n_traj, t1, dt, key=key, substeps=substeps, scheme=scheme)
     d_train, d_val, _ = det.split((0.8, 0.1, 0.1), seed=ctx.seed)
     s_train, s_val, _ = sto.split((0.8, 0.1, 0.1), seed=ctx.seed)
 
@@ -184,12 +192,13 @@ def run(ctx: Context) -> Result:
     # E[H(X_t)] of the SDEs from x_show: the truth grows at σ²/2 per unit time
     sde_dt = dt / substeps
     true_paths = simulate(sde_sys, jnp.broadcast_to(x_show[0], (sde_paths, 2)), t_long, sde_dt,
-                          key=ctx.key(9), save_every=substeps, keep_increments=False).x
+                          key=ctx.key(9), scheme=scheme, save_every=substeps,
+                          keep_increments=False).x
     sde_H = {"true SDE": np.asarray(H(true_paths))}
     stochastic = [k for k, m in models.items() if m.is_stochastic]
     for i, k in enumerate(stochastic):
         xs = nn.rollout(models[k], x_show, t, key=ctx.key(10 + i), paths_per_state=sde_paths,
-                        sde_substeps=substeps)
+                        sde_substeps=substeps, scheme=scheme)
         sde_H[k] = np.asarray(H(xs))
     H0 = float(det_sys.hamiltonian(x_show[0]))
     exact_EH = H0 + sigma**2 * t / 2
@@ -265,9 +274,9 @@ def run(ctx: Context) -> Result:
     }
     config = {
         "system": {"name": "mass_spring", "m": 1.0, "k": 1.0, "c": 0.0, "sigma": sigma},
-        "n_traj": n_traj, "t1": t1, "dt": dt, "substeps": substeps, "x0": "uniform[-1, 1]^2",
-        "split": [0.8, 0.1, 0.1], "t_long": t_long, "steps": steps, "width": width,
-        "depth": depth, "activation": "tanh", "batch_size": batch_size, "lr": lr,
+        "n_traj": n_traj, "t1": t1, "dt": dt, "substeps": substeps, "scheme": scheme,
+        "x0": "uniform[-1, 1]^2", "split": [0.8, 0.1, 0.1], "t_long": t_long, "steps": steps,
+        "width": width, "depth": depth, "activation": "tanh", "batch_size": batch_size, "lr": lr,
         "schedule": "cosine", "eval_every": eval_every, "lam": lam, "alpha": alpha,
         "centred": centred, "n_eval": n_eval, "x_show": [1.0, 0.0], "sde_paths": sde_paths,
         "damped_variant": damped_variant,
@@ -277,7 +286,7 @@ def run(ctx: Context) -> Result:
                           {"phnn": m.phnn.config(), "noise": "constant diagonal"})}
                    for k, m in models.items()},
         "data": {"qp": "noise-free undamped spring, exact derivatives",
-                 "dd": f"Euler–Maruyama paths (σ = {sigma:g} on p, {substeps} substeps per Δt), "
+                 "dd": f"{scheme} paths (σ = {sigma:g} on p, {substeps} substeps per Δt), "
                        "increments only"},
     }
     summary = (

@@ -16,7 +16,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import tempfile
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -26,6 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int, PRNGKeyArray
+
+from ..trajectory import save_npz
 
 FORMAT = "sphnn.nn dataset"
 FORMAT_VERSION = 1
@@ -120,28 +121,13 @@ class Dataset(eqx.Module):
     def save(self, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
         """Write an ``.npz`` (arrays ``t, x[, dx, energy]`` and a JSON ``meta``);
         never pickle. Written atomically."""
-        path = Path(path)
-        if path.suffix != ".npz":
-            raise ValueError(f"path must end in .npz, got {str(path)!r}")
-        if path.exists() and not overwrite:
-            raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
         arrays = {"t": np.asarray(self.t), "x": np.asarray(self.x)}
         if self.dx is not None:
             arrays["dx"] = np.asarray(self.dx)
         if self.energy is not None:
             arrays["energy"] = np.asarray(self.energy)
         meta = {**self.meta, "format": FORMAT, "format_version": FORMAT_VERSION}
-        arrays["meta"] = np.asarray(json.dumps(meta, default=_json_default))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(suffix=".npz", dir=path.parent)
-        os.close(fd)
-        try:
-            np.savez(tmp, **arrays)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
-        return path
+        return save_npz(path, arrays, meta, overwrite=overwrite)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Dataset:
@@ -594,12 +580,6 @@ def _check_arrays(t, x, dx, energy, where):
 def _bounds_text(v) -> str:
     a = np.asarray(v, dtype=float)
     return f"{float(a):g}" if a.ndim == 0 else ",".join(f"{float(b):g}" for b in a)
-
-
-def _json_default(obj):
-    if hasattr(obj, "tolist"):
-        return obj.tolist()
-    raise TypeError(f"meta value of type {type(obj).__name__} is not JSON-serialisable")
 
 
 __all__ = ["Batch", "Dataset", "generate", "load_trajectories", "make_batch", "sample_indices",
