@@ -127,13 +127,23 @@ def _has_nonpositive(histories) -> bool:
 
 
 # ------------------------------------------- learned models (mass-spring, undamped)
+def _legend(fig, ax, many: int = 5, **kw):
+    """An in-axes legend for few entries, outside below the axes for many."""
+    handles, labels = ax.get_legend_handles_labels()
+    if len(labels) <= many:
+        ax.legend(loc="best", fontsize=7, **kw)
+    else:
+        fig.legend(handles, labels, loc="outside lower center", fontsize=7,
+                   ncol=2 if len(labels) <= 12 else 3)
+
+
 def loss_curves(histories: dict, path, *, floors: dict | None = None, styles: dict | None = None,
                 title: str = "training curves", ylabel: str = "loss") -> Path:
     """Training (solid) and validation (dashed) loss per model on a log axis;
     ``histories[label]`` has ``step``, ``train_loss``, ``val_loss`` (as
     :func:`sphnn.nn.fit` returns); ``styles[label]`` may give ``color`` and
     ``marker``; ``floors[text] = value`` draws dotted reference levels."""
-    fig, ax = plt.subplots(figsize=(6.6, 4.4), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(6.6, 4.4 + 0.12 * len(histories)), layout="constrained")
     for label, h in histories.items():
         step = np.asarray(h["step"])
         st = {k: v for k, v in (styles or {}).get(label, {}).items() if k in ("color", "marker")}
@@ -153,7 +163,7 @@ def loss_curves(histories: dict, path, *, floors: dict | None = None, styles: di
     ax.set_xlabel("optimiser step")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
-    ax.legend(loc="best", fontsize=7, ncol=2)
+    _legend(fig, ax, many=4)
     return _save(fig, path)
 
 
@@ -161,7 +171,7 @@ def phase_curves(series: dict, path, *, labels=("q", "p"), styles: dict | None =
                  title: str = "phase portrait", equal: bool = True) -> Path:
     """Curves ``series[label] = (T, 2)`` in the plane (truth and models), with
     the common start marked."""
-    fig, ax = plt.subplots(figsize=(5.6, 5.0), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(5.6, 5.0 + 0.1 * len(series)), layout="constrained")
     first = None
     for label, xy in series.items():
         xy = np.asarray(xy)
@@ -174,7 +184,7 @@ def phase_curves(series: dict, path, *, labels=("q", "p"), styles: dict | None =
     ax.set_xlabel(labels[0])
     ax.set_ylabel(labels[1])
     ax.set_title(title)
-    ax.legend(loc="best", fontsize=7)
+    _legend(fig, ax)
     return _save(fig, path)
 
 
@@ -182,8 +192,8 @@ def states_vs_time(t, series: dict, path, *, labels=("q", "p"), styles: dict | N
                    title: str = "states vs time") -> Path:
     """One panel per state component: ``series[label] = (T, n)``."""
     n = len(labels)
-    fig, axes = plt.subplots(n, 1, figsize=(7.2, 2.3 * n + 0.6), sharex=True,
-                             constrained_layout=True)
+    fig, axes = plt.subplots(n, 1, figsize=(7.2, 2.3 * n + 0.6 + 0.1 * len(series)),
+                             sharex=True, layout="constrained")
     axes = np.atleast_1d(axes)
     for label, x in series.items():
         x = np.asarray(x)
@@ -192,17 +202,20 @@ def states_vs_time(t, series: dict, path, *, labels=("q", "p"), styles: dict | N
     for j, ax in enumerate(axes):
         ax.set_ylabel(labels[j])
     axes[-1].set_xlabel("time t")
-    axes[0].legend(loc="upper right", fontsize=7, ncol=2)
+    if len(series) <= 3:
+        axes[0].legend(loc="upper right", fontsize=7, ncol=len(series))
+    else:
+        _legend(fig, axes[0], many=0)
     fig.suptitle(title)
     return _save(fig, path)
 
 
 def curves_vs_time(t, series: dict, path, *, bands: dict | None = None, ylabel: str,
                    title: str, logy: bool = False, styles: dict | None = None,
-                   hline: float | None = None) -> Path:
+                   hline: float | None = None, ylim=None) -> Path:
     """Like :func:`energy_vs_time` with per-curve ``styles``, an optional log
-    axis and a dotted reference level ``hline``."""
-    fig, ax = plt.subplots(figsize=(6.6, 4.2), constrained_layout=True)
+    axis, y limits and a dotted reference level ``hline``."""
+    fig, ax = plt.subplots(figsize=(6.6, 4.2 + 0.1 * len(series)), layout="constrained")
     if hline is not None:
         ax.axhline(hline, color="0.4", lw=0.8, ls=":")
     for label, values in series.items():
@@ -213,10 +226,12 @@ def curves_vs_time(t, series: dict, path, *, bands: dict | None = None, ylabel: 
             ax.fill_between(t, np.asarray(lo), np.asarray(hi), color=line.get_color(), alpha=0.2)
     if logy:
         ax.set_yscale("log")
+    if ylim is not None:
+        ax.set_ylim(*ylim)
     ax.set_xlabel("time t")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
-    ax.legend(loc="best", fontsize=7)
+    _legend(fig, ax)
     return _save(fig, path)
 
 

@@ -16,7 +16,8 @@ by trajectory, the same split for both data sets):
 Models: the Desai PHNN of paper eq. ``mat`` (learned ``H``, free damping ``N``,
 no force network: the system is unforced) with ``qp_loss``; the DDpHNN, a
 :class:`~sphnn.nn.StochasticPHNN` (canonical ``J``, constant ``R = LLᵀ``,
-state-dependent diagonal ``Σ_θ(x)``) with the paper's uncentred
+state-dependent diagonal ``Σ_θ(x)``, as the paper's; ``state_noise=False``
+for a constant one) with the paper's uncentred
 ``drift_diffusion_loss(λ, α)``. Two comparison fits isolate the two effects
 the measurements show: the same DDpHNN with the *centred* second moment
 (``ΔX − f̂Δt`` in place of ``ΔX``; the paper's form has the mean
@@ -26,9 +27,13 @@ with ``qp_loss`` on the *noisy* paths' finite differences (whose noise floor is
 is ``1/Δt`` whatever the models learned).
 
 Evaluation: noise-free rollouts (16 RK4 steps per interval; the DDpHNN's
-drift as an ODE) from the test initial states against the noise-free truth
-over the training window; drift and noise errors on a grid of states in
-``[−1, 1]²``; ``E[H(X_t)]`` of the learned SDEs against the true SDE.
+drift as an ODE) from ``n_eval`` new initial states (the 10 % test split is
+only two trajectories; its losses are reported too) against the noise-free
+truth over the training window; drift and noise errors at the states of SDE
+paths from those initial states (where the stochastic data live) and on a
+grid of ``[−1, 1]²``; ``E[H(X_t)]`` of the learned SDEs against the true SDE.
+The Euler-mean bias ``‖((e^{AΔt} − I)/Δt − A)x‖/‖Ax‖`` is reported as the
+floor of any drift fitted to one-step increments at this ``Δt``.
 """
 
 from __future__ import annotations
@@ -92,6 +97,13 @@ def best(history, key="val_loss") -> float:
     return float(values.min()) if values.size else float("nan")
 
 
+def eval_interval(steps: int, evaluations: int = 15, most: int = 100) -> int:
+    """About ``evaluations`` validation points, at most every ``most`` steps, and
+    a divisor of ``steps`` (the trainer compiles one chunk length only then)."""
+    target = max(1, min(most, steps // evaluations))
+    return max(d for d in range(1, target + 1) if steps % d == 0)
+
+
 def test_loss(loss, model, data) -> float:
     """``loss`` over every transition of ``data``."""
     return float(loss(model, nn.make_batch(data, *nn.sample_indices(data))))
@@ -115,9 +127,10 @@ def run(ctx: Context) -> Result:
     sde_paths = ctx.setting("sde_paths", 200, 1000)
     grid_n = ctx.setting("grid", 21, 41)
     n_eval = ctx.setting("n_eval", 10, 25)
+    state_noise = bool(ctx.setting("state_noise", True, True))
     centred_variant = bool(ctx.setting("centred_variant", True, True))
     noisy_qp_variant = bool(ctx.setting("noisy_qp_variant", True, True))
-    eval_every = max(1, min(100, steps // 15))
+    eval_every = eval_interval(steps)
 
     det_sys = mass_spring(c=c)
     sde_sys = mass_spring(c=c, sigma=sigma)
@@ -138,7 +151,7 @@ def run(ctx: Context) -> Result:
 
     def ddphnn(k):
         return nn.StochasticPHNN(2, damping="constant", diffusion="diagonal",
-                                 state_dependent_noise=True, t_scale=sto.horizon,
+                                 state_dependent_noise=state_noise, t_scale=sto.horizon,
                                  key=ctx.key(k), **arch)
 
     fits["DDpHNN (L_DD)"] = nn.fit(ddphnn(2), s_train, dd, val_data=s_val,
@@ -214,8 +227,9 @@ def run(ctx: Context) -> Result:
         per_model[k] = rec
     energy_ratio_truth = float(np.mean(H_truth[:, -1] / H_truth[:, 0]))
 
-    # E[H(X_t)] of the true SDE and of the learned SDEs from the first evaluation state
-    x_show = x0[0]
+    # E[H(X_t)] of the true SDE and of the learned SDEs from the widest evaluation state
+    i_show = int(np.argmax(H_truth[:, 0]))
+    x_show = x0[i_show]
     sde_dt = dt / substeps
     true_paths = simulate(sde_sys, jnp.broadcast_to(x_show, (sde_paths, 2)), t1, sde_dt,
                           key=ctx.key(10), scheme=scheme, save_every=substeps,
@@ -242,12 +256,12 @@ def run(ctx: Context) -> Result:
                                                                    "marker": "x"}},
         title="training curves: L_qp and L_DDpHNN (dashed: validation)"))
     main = ("truth", qp_name, dd_name)
-    show = {"truth": truth[0], **{k: flows[k][0] for k in (qp_name, dd_name)}}
+    show = {"truth": truth[i_show], **{k: flows[k][i_show] for k in (qp_name, dd_name)}}
     figs.append(plots.phase_curves(
         show, ctx.figures / "phase_portrait.png", styles=styles,
         title=f"phase portrait, t ∈ [0, {t1:g}] (noise-free flows)"))
     figs.append(plots.curves_vs_time(
-        t, {"truth": H_truth[0], **{k: H_flow[k][0] for k in main[1:]}},
+        t, {"truth": H_truth[i_show], **{k: H_flow[k][i_show] for k in main[1:]}},
         ctx.figures / "energy_vs_time.png", ylabel="true energy H(q, p)", logy=True,
         styles=styles, title="energy along the noise-free flows (log scale)"))
     figs.append(plots.states_vs_time(
@@ -266,8 +280,8 @@ def run(ctx: Context) -> Result:
     figs.append(plots.sigma_comparison(
         ["σ on q", "σ on p"], true_amp, learned_amp, ctx.figures / "sigma_learned_vs_true.png",
         colors={k: v.get("color") for k, v in styles.items()} | {optimum_name: "0.7"},
-        title=f"learned vs true noise at the states of {n_eval} new SDE paths "
-              "(whiskers: 10–90 %)"))
+        title=f"learned vs true noise at the states of {n_eval} new SDE paths\n"
+              "(bars: mean; whiskers: 10th–90th percentile)"))
 
     # ----------------------------------------------------------------- claims
     qp, ddm = per_model[qp_name], per_model[dd_name]
@@ -345,7 +359,8 @@ def run(ctx: Context) -> Result:
         "split": [0.8, 0.1, 0.1], "steps": steps, "width": width, "depth": depth,
         "activation": "tanh", "batch_size": batch_size, "lr": lr, "schedule": "cosine",
         "eval_every": eval_every, "lam": lam, "alpha": alpha, "sde_paths": sde_paths,
-        "grid": grid_n, "n_eval": n_eval, "centred_variant": centred_variant,
+        "grid": grid_n, "n_eval": n_eval, "state_noise": state_noise,
+        "centred_variant": centred_variant,
         "noisy_qp_variant": noisy_qp_variant,
         "models": {k: {"class": type(m).__name__, "loss": losses[k], **m.config()}
                    for k, m in models.items()},

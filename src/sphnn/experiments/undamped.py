@@ -49,7 +49,7 @@ from ..simulate import simulate
 from ..structure import PHS, canonical_J
 from ..systems import mass_spring
 from .base import Claim, Context, Result
-from .mass_spring import best, final
+from .mass_spring import best, eval_interval, final
 
 
 class FreePHNNSDE(eqx.Module):
@@ -93,13 +93,14 @@ class _Flow(eqx.Module):
 
 
 def energy_drift(H, window: int) -> dict:
-    """Drift of the energies ``H (P, T)``: first- vs last-window means,
-    aggregated over the ``P`` initial states."""
+    """Drift of the energies ``H (P, T)``: first- vs last-window means, and the
+    largest deviation from ``H(0)``, aggregated over the ``P`` initial states
+    (sums of the deviations over sums of the energies)."""
     first = H[:, :window].mean(1)
     last = H[:, -window:].mean(1)
     return {"rel_drift": float(np.sum(np.abs(last - first)) / np.sum(first)),
             "signed_drift": float(np.sum(last - first) / np.sum(first)),
-            "max_rel_dev": float(np.max(np.abs(H - H[:, :1])) / np.mean(H[:, 0]))}
+            "max_rel_dev": float(np.sum(np.max(np.abs(H - H[:, :1]), 1)) / np.sum(H[:, 0]))}
 
 
 def run(ctx: Context) -> Result:
@@ -121,7 +122,7 @@ def run(ctx: Context) -> Result:
     n_eval = ctx.setting("n_eval", 8, 25)
     sde_paths = ctx.setting("sde_paths", 100, 500)
     damped_variant = bool(ctx.setting("damped_variant", True, True))
-    eval_every = max(1, min(100, steps // 15))
+    eval_every = eval_interval(steps)
 
     det_sys = mass_spring(c=0.0)
     sde_sys = mass_spring(c=0.0, sigma=sigma)
@@ -221,12 +222,18 @@ def run(ctx: Context) -> Result:
     figs.append(plots.states_vs_time(
         t, show, ctx.figures / "q_p_vs_time.png", styles=styles,
         title=f"undamped spring from (1, 0): noise-free flows to t = {t_long:g}"))
+    ratio = lambda v: (v / v[:, :1]).mean(0)  # H(x(t))/H(x(0)), mean over the initial states
     figs.append(plots.curves_vs_time(
-        t, {"truth": H_truth[0] / H_truth[0, 0],
-            **{k: v[0] / v[0, 0] for k, v in H_flow.items()}},
+        t, {"truth": ratio(H_truth), **{k: ratio(v) for k, v in H_flow.items()}},
         ctx.figures / "energy_vs_time.png", ylabel="true energy H(x(t)) / H(x(0))",
         styles=styles, hline=1.0,
-        title="energy along the flows (dashed: unstructured models)"))
+        title=f"energy along the flows, mean over {n_eval} initial states "
+              "(dashed: unstructured)"))
+    kept = {k: ratio(v) for k, v in H_flow.items() if per_model[k]["rel_drift"] < 0.5}
+    figs.append(plots.curves_vs_time(
+        t, {"truth": ratio(H_truth), **kept}, ctx.figures / "energy_vs_time_zoom.png",
+        ylabel="true energy H(x(t)) / H(x(0))", styles=styles, hline=1.0,
+        title="the same, zoomed: models whose energy drifts by under 50 %"))
     figs.append(plots.phase_curves(
         show, ctx.figures / "phase_portrait.png", styles=styles,
         title=f"phase portrait, t ∈ [0, {t_long:g}]"))
