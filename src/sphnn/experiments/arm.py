@@ -234,7 +234,7 @@ def run(ctx: Context) -> Result:
     dt = ctx.setting("dt", 0.05, 0.05)
     width = ctx.setting("width", 64, 128)
     depth = ctx.setting("depth", 2, 2)
-    steps_vf = ctx.setting("steps_vf", 8000, 40000)
+    steps_vf = ctx.setting("steps_vf", 12000, 40000)
     steps_roll = ctx.setting("steps_roll", 300, 2000)
     lr = ctx.setting("lr", 3e-3, 3e-3)
     lr_roll = ctx.setting("lr_roll", 3e-4, 3e-4)

@@ -360,13 +360,13 @@ def _forced_part(ctx: Context, figs: list) -> tuple[dict, dict, list]:
 
 # --------------------------------------------------- part 3: chaotic Poincaré
 def _chaotic_part(ctx: Context, figs: list) -> tuple[dict, dict, list]:
-    n_traj = ctx.setting("chaos_n_traj", 16, 32)
-    t1 = ctx.setting("chaos_t1", 60.0, 100.0)
-    dt = ctx.setting("chaos_dt", 0.05, 0.05)
-    amp = ctx.setting("chaos_x0_range", 1.5, 1.5)
-    width = ctx.setting("chaos_width", 64, 64)
-    steps = ctx.setting("chaos_steps", 6000, 30000)
-    lr = ctx.setting("chaos_lr", 3e-3, 3e-3)
+    n_traj = ctx.setting("chaotic_n_traj", 16, 32)
+    t1 = ctx.setting("chaotic_t1", 60.0, 100.0)
+    dt = ctx.setting("chaotic_dt", 0.05, 0.05)
+    amp = ctx.setting("chaotic_x0_range", 1.5, 1.5)
+    width = ctx.setting("chaotic_width", 64, 64)
+    steps = ctx.setting("chaotic_steps", 6000, 30000)
+    lr = ctx.setting("chaotic_lr", 3e-3, 3e-3)
     n_ic = ctx.setting("poincare_n_ic", 32, 64)
     n_periods = ctx.setting("poincare_periods", 300, 1000)
     skip = ctx.setting("poincare_skip", 50, 100)
