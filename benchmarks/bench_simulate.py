@@ -512,6 +512,12 @@ NOTES = [
     "between rounds; the per-round ratio (both runs of a pair in the same round) and the "
     "process CPU time (summed over threads: work, not latency) are the load-robust "
     "measures, and the verdicts use them.",
+    "- *Diffrax.* One Diffrax solve of the stacked (2P,) state with `UnsafeBrownianPath` is as "
+    "fast as the scan here, within SPEC §2's 10 %; the usual idiom, `vmap` of `diffeqsolve` "
+    "over paths, costs ~40 % more time per step, and `VirtualBrownianTree` 4–10×. "
+    "`UnsafeBrownianPath` works only with `ForwardMode`/`DirectAdjoint` (no "
+    "`RecursiveCheckpointAdjoint`), and Diffrax does not return the increments it drew "
+    "(needed for `traj.dW` and the energy ledger) nor a per-path NaN/convergence report.",
     "- *PyTorch threads.* With its default `OMP_WAIT_POLICY`, PyTorch's OpenMP workers spin at "
     "every barrier; on the loaded machine that made the same runs 10–50× slower (26–157 s "
     "instead of ~2 s). The benchmark runs torch with `OMP_WAIT_POLICY=PASSIVE`, its best "
@@ -588,27 +594,32 @@ def _mlp_markdown(mlp: dict) -> list[str]:
     def est(k):
         return min(rp[k], rc[k]), max(rp[k], rc[k])
 
+    def span(lo, hi, fmt):
+        a, b = format(lo, fmt), format(hi, fmt)
+        return f"{a}×" if a == b else f"{a}–{b}×"
+
     verdict = []
     if "sphnn/scan" in rp:
         lo, hi = est("sphnn/scan")
-        verdict.append(f"sphnn/scan = {lo:.2f}–{hi:.2f}× (per-round median and CPU time; "
+        verdict.append(f"sphnn/scan = {span(lo, hi, '.2f')} (per-round median and CPU time; "
                        f"target ≥ 0.9×: {'met' if lo >= 0.9 else 'not met'})")
     if "sphnn/torchsde" in rp:
         lo, hi = est("sphnn/torchsde")
         fast = max((k for k in rows if k in TORCH_ROWS),
                    key=lambda k: rows[k]["path_steps_per_s"])
         flo, fhi = est(f"sphnn/{fast}")
-        verdict.append(f"sphnn/torchsde = {lo:.1f}–{hi:.1f}× (target ≥ 2×: "
+        verdict.append(f"sphnn/torchsde = {span(lo, hi, '.1f')} (target ≥ 2×: "
                        f"{'met' if lo >= 2 else 'not met'}); against the fastest PyTorch row "
-                       f"({LABELS.get(fast, fast)}) {flo:.1f}–{fhi:.1f}×")
+                       f"({LABELS.get(fast, fast)}) {span(flo, fhi, '.1f')}")
     dfx = [k for k in rows if k.startswith("diffrax")]
     if dfx:
         best = max(dfx, key=lambda k: min(est(f"{k}/scan")))
         lo, hi = est(f"{best}/scan")
         over_lo, over_hi = 100 * (1 / hi - 1), 100 * (1 / lo - 1)
         verdict.append(
-            f"the fastest Diffrax configuration ({LABELS[best]}) reaches {lo:.2f}–{hi:.2f}× of "
-            f"the scan, i.e. {over_lo:+.0f} to {over_hi:+.0f} % time per step"
+            f"the fastest Diffrax configuration ({LABELS[best]}) reaches {span(lo, hi, '.2f')} "
+            f"of the scan, i.e. {round(over_lo) + 0:+d} to {round(over_hi) + 0:+d} % time per "
+            "step"
             + (" (more than the 10 % SPEC §2 allows)" if over_lo > 10 else
                " (within the 10 % SPEC §2 allows)" if over_hi <= 10 else
                " (around the 10 % SPEC §2 allows)"))
@@ -765,7 +776,17 @@ def main(argv=None) -> dict:
                    help="small sizes, no files written unless --out is given")
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--no-docs", action="store_true")
+    p.add_argument("--render", type=Path, default=None,
+                   help="only re-render docs/benchmarks.md from this results JSON")
     args = p.parse_args(argv)
+    if args.render is not None:
+        res = json.loads(args.render.read_text())
+        res["notes"] = NOTES
+        md = markdown(res)
+        print(md)
+        if not args.no_docs:
+            write_doc(md)
+        return res
     if args.quick:
         args.paths, args.steps, args.rounds, args.slow_rounds = 256, 100, 2, 1
         args.ring_sizes, args.ring_steps, args.ring_rounds = [100, 1000], 100, 2

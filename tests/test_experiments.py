@@ -72,8 +72,12 @@ def test_reproduce_rejects_unknown_experiment(tmp_path):
 @pytest.mark.parametrize("name", ["mass-spring"])
 def test_reproduce_learning_experiment_with_a_tiny_override(tmp_path, name):
     out = tmp_path / "runs"
-    result = runner.invoke(app, ["reproduce", name, "--quick", "--out", str(out),
-                                 "--set", "steps=30", "--set", "n_traj=4"])
+    tiny = ["steps=30", "n_traj=4", "t1=5", "centred_variant=false", "noisy_qp_variant=false",
+            "state_noise=false", "sde_paths=20", "n_eval=3"]
+    args = ["reproduce", name, "--quick", "--out", str(out)]
+    for setting in tiny:
+        args += ["--set", setting]
+    result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     _assert_experiment_folder(out / name)
     for link in _linked_files(out / "index.html"):

@@ -154,10 +154,10 @@ def loss_curves(histories: dict, path, *, floors: dict | None = None, styles: di
         if np.isfinite(val).any():
             ax.plot(step, val, lw=1.2, ls="--", ms=4, label=f"{label}: validation",
                     **{**st, "color": line.get_color(), "markerfacecolor": "none"})
-    for k, (text, value) in enumerate((floors or {}).items()):
+    for text, value in (floors or {}).items():
         ax.axhline(value, color="0.35", lw=0.9, ls=":")
         ax.annotate(text, (1.0, value), xycoords=("axes fraction", "data"),
-                    xytext=(-4, 3 + 8 * (k % 2)), textcoords="offset points", ha="right",
+                    xytext=(-4, -3), textcoords="offset points", ha="right", va="top",
                     fontsize=7, color="0.3")
     ax.set_yscale("log")
     ax.set_xlabel("optimiser step")

@@ -1,9 +1,13 @@
 """Explicit schemes: Euler–Maruyama, stochastic Heun, Milstein.
 
-They are written here, not taken from Diffrax, because the driver loop of
-:func:`sphnn.simulate` is one ``lax.scan`` over all paths, and the port
-structure (``B = [ε_S V_S, ε_C G diag(u), Σ]``) is applied as products, never
-formed; see ``docs/benchmarks.md`` for the measured cost of Diffrax's loop.
+They are written here, not taken from Diffrax, although Diffrax's fastest
+setting (one batched solve, ``UnsafeBrownianPath``) runs within 4 % of our
+loop (``docs/benchmarks.md``; vmapped Diffrax is 1.4× slower, with a
+``VirtualBrownianTree`` 4–10×): the one driver loop of :func:`sphnn.simulate`
+also returns the increments it drew (the energy ledger's martingale term),
+the implicit schemes' exact energy balance, and the first non-finite or
+non-converged step per path, none of which Diffrax reports; and the port
+structure ``B = [ε_S V_S, ε_C G diag(u), Σ]`` is applied as products, never formed.
 """
 
 from __future__ import annotations
