@@ -90,6 +90,10 @@ def run_demo(out_dir, *, fast: bool = False, force: bool = False, seed: int = 0,
     R_hat = np.asarray(learned.R_matrix())
     sigma_hat = np.sqrt(np.clip(np.diag(np.asarray(learned.diffusion(0.0, x0) @
                                                    learned.diffusion(0.0, x0).T)), 0, None))
+    states = np.asarray(traj.x).reshape(-1, 2)[::97]
+    f_true = np.asarray(jax.vmap(lambda z: sys.drift(0.0, z))(states))
+    f_hat = np.asarray(jax.vmap(lambda z: learned.drift(0.0, z))(states))
+    drift_error = float(np.sqrt(np.mean((f_hat - f_true) ** 2) / np.mean(f_true**2)))
     learned_sys = learned.as_system()
     learned_traj = simulate(learned_sys, x0, T, dt, key=jax.random.fold_in(key, 4),
                             n_paths=cfg["paths"])
@@ -128,8 +132,10 @@ def run_demo(out_dir, *, fast: bool = False, force: bool = False, seed: int = 0,
         Claim("the noise injects σ²/2 per unit time", f"∫σ²/2 dt = {sigma**2 / 2 * T:.3f}",
               f"ledger: injected {balance['injected']:.3f}",
               abs(balance["injected"] - sigma**2 / 2 * T) < 1e-9),
-        Claim("learned damping", f"R₂₂ = c = {c}", f"R_θ₂₂ = {R_hat[1, 1]:.3f}",
-              abs(R_hat[1, 1] - c) < 0.25 * c, "small data, short training"),
+        Claim("learned drift", "(J − R)∇H of the true system",
+              f"relative RMS error {drift_error:.3f} on the visited states; R_θ = "
+              f"[[{R_hat[0, 0]:.2f}, {R_hat[0, 1]:.2f}], [{R_hat[1, 0]:.2f}, {R_hat[1, 1]:.2f}]]",
+              drift_error < 0.2, "R alone is not identifiable beside a free H_θ (true diag(0, c))"),
         Claim("learned noise", f"σ_p = {sigma}", f"σ_θ,p = {sigma_hat[1]:.3f}",
               abs(sigma_hat[1] - sigma) < 0.2 * sigma),
         Claim("learned law from x₀ = (1, 0)", "mean and variance over time of the true SDE",
@@ -140,6 +146,7 @@ def run_demo(out_dir, *, fast: bool = False, force: bool = False, seed: int = 0,
         "E_H": rows, "ledger_at_T": balance,
         "passivity": {k: {"holds": r.holds, "margin": r.margin} for k, r in verdicts.items()},
         "learned": {"R": R_hat.tolist(), "sigma": sigma_hat.tolist(),
+                    "drift_rel_error": drift_error,
                     "law_mean_rel_error": law["mean_rel_error"],
                     "law_var_rel_error": law["var_rel_error"],
                     "weak_passivity": learned_weak.holds,
@@ -151,8 +158,9 @@ def run_demo(out_dir, *, fast: bool = False, force: bool = False, seed: int = 0,
         f"Stochastic damped oscillator, c = {c}, σ = {sigma}: {cfg['paths']} Euler–Maruyama paths,"
         f" dt = {dt}, t ∈ [0, {T:g}].\n\nPassivity of the true system:\n\n{verdict_lines}\n\n"
         f"A StochasticPHNN trained for {result.steps_done} steps on {train.n_traj} noisy "
-        f"trajectories learned R₂₂ = {R_hat[1, 1]:.3f} (true {c}) and σ_p = {sigma_hat[1]:.3f} "
-        f"(true {sigma}); the learned model is weakly passive: {learned_weak.holds}.")
+        f"trajectories learned the drift to {drift_error:.1%} (relative RMS) and σ_p = "
+        f"{sigma_hat[1]:.3f} (true {sigma}); its own paths are weakly passive: "
+        f"{learned_weak.holds}.")
     config = {"system": "mass_spring", "c": c, "sigma": sigma, "t1": T, "dt": dt, "seed": seed,
               "fast": fast, **cfg}
     write_experiment("demo", folder, Result(config, metrics, claims,
