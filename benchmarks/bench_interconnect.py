@@ -44,13 +44,12 @@ import jax
 import numpy as np
 
 import sphnn
+from benchmark_doc import DOC, cpu_name, write_section
 from sphnn.interconnect import mass, spring
 from sphnn.systems import agents_ring, agents_ring_initial
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-DOC = ROOT / "docs" / "benchmarks.md"
-DOC_INTRO = "Measured performance of sphnn against hand-written loops and peer libraries.\n"
 SECTION = "## Interconnection"
 
 
@@ -178,14 +177,7 @@ def bench_ring_reference(args) -> dict:
 
 
 def machine_info() -> dict:
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_name()
     return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
             "python": platform.python_version(), "jax": jax.__version__,
             "jax_backend": jax.default_backend(), "sphnn": sphnn.__version__,
@@ -232,21 +224,6 @@ def markdown(res: dict) -> str:
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
-def write_doc(section: str) -> None:
-    text = DOC.read_text() if DOC.exists() else "# Benchmarks\n\n" + DOC_INTRO
-    lines = text.splitlines(keepends=True)
-    start = next((i for i, ln in enumerate(lines) if ln.strip() == SECTION), None)
-    if start is None:
-        new = text.rstrip("\n") + "\n\n" + section
-    else:
-        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")),
-                   len(lines))
-        tail = "".join(lines[end:])
-        new = "".join(lines[:start]) + section + ("\n" + tail if tail else "")
-    DOC.parent.mkdir(parents=True, exist_ok=True)
-    DOC.write_text(new)
-
-
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description="sphnn interconnection at scale (issue 4)")
     p.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000, 10000])
@@ -281,18 +258,19 @@ def main(argv=None) -> dict:
         "diagonals of K and D, O(n) numbers). Trace + compile time does not grow with N: "
         "each replicated group is one `vmap`.",
         "",
-        "From N = 10² on, the simulation cost per state component and step is flat (below, "
-        "fixed per-step overhead dominates), except with 64 paths at N = 10⁴: there each state "
-        "array holds 64 × 2·10⁴ numbers (5 MB in float32) and the step's temporaries no longer "
-        f"fit in cache. With {args.small_paths} paths the same sizes stay cache-resident and the "
-        "cost per component stays flat: the work is linear in N, the rise is memory bandwidth.",
+        "From N = 10³ on the simulation cost per state component and step is flat; below, "
+        "the fixed per-step overhead dominates (more so with 8 paths). At N = 10⁴ each of the "
+        "64-path run's state arrays holds 64 × 2·10⁴ numbers (5 MB in float32): when other "
+        "jobs share the cache its cost per component rises (an earlier run at load average 5 "
+        f"measured ×17 from N = 10³ to 10⁴) while the {args.small_paths}-path run stays "
+        "flat; the work itself is linear in N.",
     ]
     if write_files:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(res, indent=2))
         print(f"wrote {out}")
         if not args.no_docs:
-            write_doc(markdown(res))
+            write_section(SECTION, markdown(res))
             print(f"updated {DOC} ({SECTION})")
     else:
         print(markdown(res))

@@ -46,11 +46,11 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import sphnn  # noqa: E402
+from benchmark_doc import cpu_name, write_section  # noqa: E402
 from sphnn import nn  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-DOC = ROOT / "docs" / "benchmarks.md"
 RESULTS = HERE / "results" / "learning.json"
 PEERS_PY = HERE / ".peers-venv" / "bin" / "python"
 SECTION = "## Learning"
@@ -226,38 +226,13 @@ def render(res: dict) -> str:
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
-def write_doc(section: str) -> None:
-    text = DOC.read_text() if DOC.exists() else "# Benchmarks\n"
-    lines = text.splitlines(keepends=True)
-    start = next((i for i, ln in enumerate(lines) if ln.strip() == SECTION), None)
-    if start is None:
-        new = text.rstrip("\n") + "\n\n" + section
-    else:
-        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")),
-                   len(lines))
-        tail = "".join(lines[end:])
-        new = "".join(lines[:start]) + section + ("\n" + tail if tail else "")
-    DOC.parent.mkdir(parents=True, exist_ok=True)
-    DOC.write_text(new)
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description="sphnn learning benchmark (issue 5)")
     p.add_argument("--setups", nargs="+", default=list(SETUPS), choices=list(SETUPS))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="tiny budgets, writes nothing")
     args = p.parse_args(argv)
-    res = {"environment": {"cpu": _cpu(),
+    res = {"environment": {"cpu": cpu_name(),
                            "cores": os.cpu_count(), "load": os.getloadavg()[0],
                            "jax": jax.__version__, "python": platform.python_version()},
            "setups": {}}
@@ -273,7 +248,7 @@ def main(argv=None) -> dict:
     if not args.quick:
         RESULTS.parent.mkdir(parents=True, exist_ok=True)
         RESULTS.write_text(json.dumps(res, indent=2, default=float))
-        write_doc(render(res))
+        write_section(SECTION, render(res))
     return res
 
 

@@ -34,7 +34,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 from pathlib import Path
 
@@ -46,6 +45,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import sphnn  # noqa: E402
+from benchmark_doc import cpu_name, write_section  # noqa: E402
 from sphnn.systems import duffing  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -148,19 +148,6 @@ def plot(results, path, paths=256):
     plt.close(fig)
 
 
-def write_section(md_path, text):
-    """Replace (or append) this benchmark's section of docs/benchmarks.md."""
-    body = md_path.read_text() if md_path.exists() else "# Benchmarks\n"
-    start = body.find(SECTION)
-    if start < 0:
-        body = body.rstrip() + "\n\n" + text.rstrip() + "\n"
-    else:
-        nxt = body.find("\n## ", start + len(SECTION))
-        end = len(body) if nxt < 0 else nxt + 1
-        body = body[:start] + text.rstrip() + "\n" + ("\n" + body[end:] if nxt >= 0 else "")
-    md_path.write_text(body)
-
-
 def markdown(results, meta):
     lines = [SECTION, "",
              "Forced damped Duffing oscillator (`duffing()`: α = −1, β = 1, δ = 0.3, γ = 0.2, "
@@ -246,7 +233,7 @@ def main():
         saved = json.loads((ROOT / "benchmarks" / "results" / "schemes.json").read_text())
         plot(saved["results"], ROOT / "docs" / "figures" / "bench_schemes.png",
              saved["meta"]["paths"])
-        write_section(ROOT / "docs" / "benchmarks.md", markdown(saved["results"], saved["meta"]))
+        write_section(SECTION, markdown(saved["results"], saved["meta"]))
         return
     load = os.getloadavg()[0]
     results = {}
@@ -257,7 +244,7 @@ def main():
     if not args.quick:  # keep the measurements even if the summary fails
         raw.write_text(json.dumps({"results": results}, indent=2))
     targets = (1e-2, 1e-3, 1e-5)
-    meta = dict(cores=os.cpu_count(), cpu=platform.processor() or platform.machine(),
+    meta = dict(cores=os.cpu_count(), cpu=cpu_name(),
                 load=load, rounds=rounds, h_ref=hs[-1] / 8, targets=targets, paths=P, T=T,
                 quick=args.quick, jax=jax.__version__, sphnn=sphnn.__version__)
     meta["summary"] = summarise(results, targets)
@@ -267,7 +254,7 @@ def main():
     out = raw
     out.write_text(json.dumps({"meta": meta, "results": results}, indent=2))
     plot(results, ROOT / "docs" / "figures" / "bench_schemes.png", P)
-    write_section(ROOT / "docs" / "benchmarks.md", markdown(results, meta))
+    write_section(SECTION, markdown(results, meta))
     print(f"wrote {out}, docs/figures/bench_schemes.png, docs/benchmarks.md")
 
 

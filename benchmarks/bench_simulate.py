@@ -60,14 +60,13 @@ import numpy as np
 from jax import lax
 
 import sphnn
+from benchmark_doc import cpu_name, write_section
 from sphnn.systems import agents_ring, agents_ring_initial
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 PEERS_PYTHON = HERE / ".peers-venv" / "bin" / "python"
 PEER_SCRIPT = HERE / "peers" / "torchsde_simulate.py"
-DOC = ROOT / "docs" / "benchmarks.md"
-DOC_INTRO = "Measured performance of sphnn against hand-written loops and peer libraries.\n"
 SECTION = "## Simulation throughput"
 
 SIGMA = 0.1
@@ -126,14 +125,7 @@ class Timer:
 
 
 def machine_info() -> dict:
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_name()
     return {
         "cpu": cpu,
         "cores": os.cpu_count(),
@@ -508,10 +500,11 @@ NOTES = [
     "~log₂(T/tol) tree levels per step. torchsde's idiomatic configuration is the "
     "`torchsde` row (autograd ∇H, its `BrownianInterval`); the other PyTorch rows remove "
     "one cost at a time.",
-    "- *Wall vs CPU time.* Other jobs shared the 2 cores, so wall times vary by up to 2× "
+    "- *Wall vs CPU time.* When other jobs share the 2 cores, wall times vary by up to 2× "
     "between rounds; the per-round ratio (both runs of a pair in the same round) and the "
-    "process CPU time (summed over threads: work, not latency) are the load-robust "
-    "measures, and the verdicts use them.",
+    "process CPU time (summed over threads: work, not latency) are then the load-robust "
+    "measures, and the verdicts use them (the MLP rows ran under load; the agents_ring "
+    "rows were rerun on a quiet machine, `--skip-mlp`, and merged into the same JSON).",
     "- *Diffrax.* One Diffrax solve of the stacked (2P,) state with `UnsafeBrownianPath` is as "
     "fast as the scan here, within SPEC §2's 10 %; the usual idiom, `vmap` of `diffeqsolve` "
     "over paths, costs ~40 % more time per step, and `VirtualBrownianTree` 4–10×. "
@@ -528,11 +521,13 @@ NOTES = [
     "increments (and implicit schemes' balance terms) in the scan carry, O(P·M) memory; the "
     "results are the same up to the order of the float additions.",
     "- *agents_ring.* `simulate` runs agents_ring at the speed of a plain scan over the same "
-    "PHS step; the hand-written (P, N) scan is faster because `agents_ring`'s matrix-free "
-    "operators are written per path as concatenations with zero blocks (`Σw = [0; σw]`, "
-    "`Gu = [0; u]`, `Jz = [Dp; −DᵀQ]`), which XLA's CPU backend fuses poorly: measured "
-    "separately (N = 3000, 256 paths), `x + concatenate([0, σΔW])` costs ~3× "
-    "`concatenate([Q, p + σΔW])`. That is the system's formulation, not the driver loop.",
+    "PHS step; the hand-written scan is ~2× faster: it keeps Q and p as separate "
+    "(P, N) arrays and writes the whole step as one expression, while a PHS works on the "
+    "flat state z = (Q, p): the autodiff gradient of H, then J, R and Σ as operators that "
+    "slice z and reassemble a 2N vector, each a pass over memory. That is the system's "
+    "formulation, not the driver loop. Writing the zero blocks of `Σw = [0; σw]` and "
+    "`R` with `jnp.pad` or `.at[N:].set` instead of `concatenate` changes nothing "
+    "measurable (N = 10³: 23.8 / 24.6 / 23.9 ns per path-step and agent).",
 ]
 
 
@@ -677,10 +672,19 @@ def _ring_markdown(ring: dict) -> list[str]:
                     for a, b in pairs)
         worst_cpu = max(b["us_per_path_step_cpu"] / a["us_per_path_step_cpu"] / (b["N"] / a["N"])
                         for a, b in pairs)
+        m = ring.get("machine", {})
+        loads = [*m.get("loadavg_start", [])[:1], *m.get("loadavg_end", [])[:1]]
+        quiet = bool(loads) and max(loads) < m.get("cores", 1)
+        judged, by = (worst, "wall time") if quiet else (worst_cpu, "CPU time")
         lines += ["", f"Verdict: sphnn's time per path-step grows at most {worst:.2f}× "
-                  f"({worst_cpu:.2f}× in CPU time) as fast as N (target: at most linear, ≤ 1: "
-                  f"{'met' if worst <= 1.05 else 'not met'} in wall time, "
-                  f"{'met' if worst_cpu <= 1.05 else 'not met'} in CPU time, 5 % tolerance)."]
+                  f"({worst_cpu:.2f}× in CPU time) as fast as N; target at most linear (≤ 1, "
+                  f"5 % tolerance), judged in {by}: {'met' if judged <= 1.05 else 'not met'}."
+                  + (f" The ring rounds ran on a quiet machine (load average "
+                     f"{min(loads):.1f}–{max(loads):.1f} on {m['cores']} cores), so wall time is "
+                     "the time per path-step; CPU time adds the spinning of XLA's second worker "
+                     "thread, whose share changes with the array sizes." if quiet else
+                     " Other jobs shared the cores during these rounds, so CPU time (work) "
+                     "is the load-robust measure.")]
     small = [r for r in rows if r["paths"] != P and r["impl"] == "sphnn"]
     if small and len(sph) > 1:
         sm = small[0]
@@ -729,21 +733,6 @@ def markdown(res: dict) -> str:
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
-def write_doc(section: str) -> None:
-    text = DOC.read_text() if DOC.exists() else "# Benchmarks\n\n" + DOC_INTRO
-    lines = text.splitlines(keepends=True)
-    start = next((i for i, ln in enumerate(lines) if ln.strip() == SECTION), None)
-    if start is None:
-        new = text.rstrip("\n") + "\n\n" + section
-    else:
-        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")),
-                   len(lines))
-        tail = "".join(lines[end:])
-        new = "".join(lines[:start]) + section + ("\n" + tail if tail else "")
-    DOC.parent.mkdir(parents=True, exist_ok=True)
-    DOC.write_text(new)
-
-
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description="sphnn simulation throughput (issue 2)")
     p.add_argument("--paths", type=int, default=4096)
@@ -785,7 +774,7 @@ def main(argv=None) -> dict:
         md = markdown(res)
         print(md)
         if not args.no_docs:
-            write_doc(md)
+            write_section(SECTION, md)
         return res
     if args.quick:
         args.paths, args.steps, args.rounds, args.slow_rounds = 256, 100, 2, 1
@@ -809,7 +798,7 @@ def main(argv=None) -> dict:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(res, indent=1) + "\n")
         if not args.no_docs:
-            write_doc(md)
+            write_section(SECTION, md)
     return res
 
 

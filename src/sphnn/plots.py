@@ -55,7 +55,7 @@ def energy_vs_time(t, series: dict, path, *, bands: dict | None = None,
 def _save(fig, path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
+    fig.savefig(path, dpi=130, bbox_inches="tight")  # never clip a long title or an outside legend
     plt.close(fig)
     return path
 
@@ -133,8 +133,8 @@ def _legend(fig, ax, many: int = 5, **kw):
     if len(labels) <= many:
         ax.legend(loc="best", fontsize=7, **kw)
     else:
-        fig.legend(handles, labels, loc="outside lower center", fontsize=7,
-                   ncol=2 if len(labels) <= 12 else 3)
+        ncol = len(labels) if len(labels) <= 4 else 2 if len(labels) <= 12 else 3
+        fig.legend(handles, labels, loc="outside lower center", fontsize=7, ncol=ncol)
 
 
 def loss_curves(histories: dict, path, *, floors: dict | None = None, styles: dict | None = None,
@@ -184,7 +184,7 @@ def phase_curves(series: dict, path, *, labels=("q", "p"), styles: dict | None =
     ax.set_xlabel(labels[0])
     ax.set_ylabel(labels[1])
     ax.set_title(title)
-    _legend(fig, ax)
+    _legend(fig, ax, many=0)  # long orbits fill the plane: no place inside is free
     return _save(fig, path)
 
 
@@ -202,10 +202,7 @@ def states_vs_time(t, series: dict, path, *, labels=("q", "p"), styles: dict | N
     for j, ax in enumerate(axes):
         ax.set_ylabel(labels[j])
     axes[-1].set_xlabel("time t")
-    if len(series) <= 3:
-        axes[0].legend(loc="upper right", fontsize=7, ncol=len(series))
-    else:
-        _legend(fig, axes[0], many=0)
+    _legend(fig, axes[0], many=0)  # oscillations fill the panels
     fig.suptitle(title)
     return _save(fig, path)
 

@@ -227,8 +227,8 @@ def run(ctx: Context) -> Result:
         t, {"truth": ratio(H_truth), **{k: ratio(v) for k, v in H_flow.items()}},
         ctx.figures / "energy_vs_time.png", ylabel="true energy H(x(t)) / H(x(0))",
         styles=styles, hline=1.0,
-        title=f"energy along the flows, mean over {n_eval} initial states "
-              "(dashed: unstructured)"))
+        title=f"energy along the flows, mean over {n_eval} initial states\n"
+              "(dashed: unstructured models)"))
     kept = {k: ratio(v) for k, v in H_flow.items() if per_model[k]["rel_drift"] < 0.5}
     figs.append(plots.curves_vs_time(
         t, {"truth": ratio(H_truth), **kept}, ctx.figures / "energy_vs_time_zoom.png",
