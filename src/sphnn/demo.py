@@ -35,8 +35,8 @@ from .systems import mass_spring
 SETTINGS = {
     # name: (fast, default)
     "paths": (200, 1000),
-    "n_traj": (16, 64),
-    "steps": (150, 1500),
+    "n_traj": (16, 128),
+    "steps": (150, 3000),
     "width": (16, 32),
 }
 
