@@ -177,8 +177,7 @@ def bench_ring_reference(args) -> dict:
 
 
 def machine_info() -> dict:
-    cpu = cpu_name()
-    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
+    return {"cpu": cpu_name(), "cores": os.cpu_count(), "platform": platform.platform(),
             "python": platform.python_version(), "jax": jax.__version__,
             "jax_backend": jax.default_backend(), "sphnn": sphnn.__version__,
             "dtype": str(np.dtype(jax.numpy.zeros(()).dtype)),
@@ -259,11 +258,10 @@ def main(argv=None) -> dict:
         "each replicated group is one `vmap`.",
         "",
         "From N = 10³ on the simulation cost per state component and step is flat; below, "
-        "the fixed per-step overhead dominates (more so with 8 paths). At N = 10⁴ each of the "
-        "64-path run's state arrays holds 64 × 2·10⁴ numbers (5 MB in float32): when other "
-        "jobs share the cache its cost per component rises (an earlier run at load average 5 "
-        f"measured ×17 from N = 10³ to 10⁴) while the {args.small_paths}-path run stays "
-        "flat; the work itself is linear in N.",
+        f"the fixed per-step overhead dominates (more so with {args.small_paths} paths). At "
+        "N = 10⁴ each of the 64-path run's state arrays holds 64 × 2·10⁴ numbers (5 MB in "
+        "float32): when other jobs share the cache its cost per component rises while the "
+        f"{args.small_paths}-path run stays flat; the work itself is linear in N.",
     ]
     if write_files:
         out.parent.mkdir(parents=True, exist_ok=True)

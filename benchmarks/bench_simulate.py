@@ -125,9 +125,8 @@ class Timer:
 
 
 def machine_info() -> dict:
-    cpu = cpu_name()
     return {
-        "cpu": cpu,
+        "cpu": cpu_name(),
         "cores": os.cpu_count(),
         "platform": platform.platform(),
         "python": platform.python_version(),
@@ -503,8 +502,8 @@ NOTES = [
     "- *Wall vs CPU time.* When other jobs share the 2 cores, wall times vary by up to 2× "
     "between rounds; the per-round ratio (both runs of a pair in the same round) and the "
     "process CPU time (summed over threads: work, not latency) are then the load-robust "
-    "measures, and the verdicts use them (the MLP rows ran under load; the agents_ring "
-    "rows were rerun on a quiet machine, `--skip-mlp`, and merged into the same JSON).",
+    "measures, and the verdicts use them. Each part records the machine and load it ran "
+    "under; `--skip-mlp` / `--skip-ring` rerun one part and keep the other from the JSON.",
     "- *Diffrax.* One Diffrax solve of the stacked (2P,) state with `UnsafeBrownianPath` is as "
     "fast as the scan here, within SPEC §2's 10 %; the usual idiom, `vmap` of `diffeqsolve` "
     "over paths, costs ~40 % more time per step, and `VirtualBrownianTree` 4–10×. "
@@ -526,8 +525,9 @@ NOTES = [
     "flat state z = (Q, p): the autodiff gradient of H, then J, R and Σ as operators that "
     "slice z and reassemble a 2N vector, each a pass over memory. That is the system's "
     "formulation, not the driver loop. Writing the zero blocks of `Σw = [0; σw]` and "
-    "`R` with `jnp.pad` or `.at[N:].set` instead of `concatenate` changes nothing "
-    "measurable (N = 10³: 23.8 / 24.6 / 23.9 ns per path-step and agent).",
+    "`R` with `jnp.pad` or `.at[N:].set` instead of `concatenate` changed nothing "
+    "measurable (measured separately, N = 10³: 23.8 / 24.6 / 23.9 ns per path-step and "
+    "agent).",
 ]
 
 
@@ -783,14 +783,22 @@ def main(argv=None) -> dict:
     write_files = not args.quick or args.out is not None
     out = args.out or HERE / "results" / "simulate.json"
 
-    res = {"machine": machine_info(), "notes": []}
+    machine = machine_info()
+    res = {"machine": machine, "notes": []}
     if not args.skip_mlp:
         print("MLP system:", file=sys.stderr)
-        res["mlp"] = bench_mlp(args, res["machine"])
+        res["mlp"] = bench_mlp(args, machine)
     if not args.skip_ring:
         print("agents_ring:", file=sys.stderr)
-        res["ring"] = bench_ring(args)
-    res["machine"]["loadavg_end"] = list(os.getloadavg())
+        res["ring"] = {**bench_ring(args), "machine": machine}
+    machine["loadavg_end"] = list(os.getloadavg())
+    if write_files and out.exists() and (args.skip_mlp or args.skip_ring):
+        # A rerun of one part keeps the other part, with the machine it ran on.
+        old = json.loads(out.read_text())
+        if args.skip_mlp and "mlp" in old:
+            res["mlp"], res["machine"] = old["mlp"], old["machine"]
+        if args.skip_ring and "ring" in old:
+            res["ring"] = {"machine": old["machine"], **old["ring"]}
     res["notes"] = NOTES
     md = markdown(res)
     print(md)
