@@ -104,15 +104,21 @@ def test_explicit_and_implicit_junctions():
     sys = D.to_phs(lambda x: 0.5 * jnp.sum(x**2), ["s1", "s2"], control="c")
     assert float(jnp.max(jnp.abs(as_dense(sys.G) - jnp.array([[-1.0], [-1.0]])))) < 1e-12
     assert float(jnp.max(jnp.abs(as_dense(sys.J)))) < 1e-12 and sys.R is None
-    # two storage elements on a 0-junction: e₁ = e₂ is an algebraic constraint (a DAE)
+    # two storage elements on a 0-junction: e₁ = e₂ is an algebraic constraint (a DAE),
+    # closed as the constrained system ẋ = Bλ, 0 = Bᵀ∇H with B ∝ (1, −1)
     D0 = DiracStructure.zero_junction(2, [("s1", 1), ("s2", 1)])
+    closed = D0.to_phs(lambda x: 0.5 * jnp.sum(x**2), ["s1", "s2"])
+    B = np.asarray(as_dense(closed.J))[:2, 2]
+    assert closed.multiplier_dim == 1
+    assert abs(abs(B @ np.array([1.0, -1.0])) / np.sqrt(2) - 1) < 1e-12
+    assert "e[s1,0]" in dict(closed.params)["constraints"]
+    # a constraint on the inputs (two current sources in series) stays an error
+    D1 = DiracStructure.one_junction(3, [("s", 1), ("c1", 1), ("c2", 1)])
     with pytest.raises(ImplicitDiracError, match="algebraic constraint") as err:
-        D0.to_phs(lambda x: 0.5 * jnp.sum(x**2), ["s1", "s2"])
+        D1.to_phs(lambda x: 0.5 * jnp.sum(x**2), "s", control=["c1", "c2"])
     report = err.value.report
-    assert report.constraints.shape == (1, 2) and report.undetermined.shape == (1, 2)
-    c = report.constraints[0] / np.linalg.norm(report.constraints[0])
-    assert abs(abs(c @ np.array([1.0, -1.0])) / np.sqrt(2) - 1.0) < 1e-12
-    assert "e[s1,0]" in str(err.value) and "Lagrange" in str(err.value)
+    assert report.constraints.shape == (1, 3) and report.undetermined.shape == (1, 3)
+    assert "u[c1,0]" in str(err.value) and "Lagrange" in str(err.value)
     with pytest.raises(ValueError, match="unassigned"):
         D.to_phs(lambda x: 0.0, ["s1", "s2"])
 

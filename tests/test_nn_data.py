@@ -81,7 +81,7 @@ def test_trajectory_file_is_accepted(tmp_path):
                           n_paths=3)
     path = traj.save(tmp_path / "traj.npz")
     data = nn.load_trajectories(path)
-    assert data.x.shape == (3, 101, 2) and data.meta["derivatives"].startswith("forward")
+    assert data.x.shape == (3, 101, 2) and "second-order" in data.meta["derivatives"]
 
 
 def _write_csv(path, rows, header="trajectory,t,q,p"):

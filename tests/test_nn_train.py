@@ -169,27 +169,29 @@ def test_checkpoint_roundtrip_and_corruption(tmp_path, damped_data):
         nn.load(tmp_path / "nothing")
 
 
-def test_midpoint_step_newton_matches_fixed_point_and_conserves():
+def test_midpoint_newton_matches_fixed_point_and_conserves():
     hnn = nn.HNN(2, width=16, key=jax.random.key(0))
     x0 = jnp.array([0.8, -0.1])
-    roll = eqx.filter_jit(nn.rollout_midpoint)
-    a = roll(hnn, x0, 0.0, 0.1, 20, solver="newton")
-    b = roll(hnn, x0, 0.0, 0.1, 20, solver="fixed_point")
+    schemes = {"newton": sphnn.schemes.Midpoint(),
+               "fixed_point": sphnn.schemes.Midpoint(iteration="fixed_point", max_steps=32)}
+
+    def roll(m, solver, steps=20):
+        return sphnn.solve(m.as_system(), x0, 0.1 * steps, 0.1, scheme=schemes[solver]).x[0]
+
+    a = eqx.filter_jit(roll)(hnn, "newton")
+    b = eqx.filter_jit(roll)(hnn, "fixed_point")
     np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-10)
 
     # the implicit-function adjoint gives the same gradient as unrolling
-    def total(m, solver):
-        return jnp.sum(nn.rollout_midpoint(m, x0, 0.0, 0.1, 20, solver=solver) ** 2)
-
-    ga = eqx.filter_jit(eqx.filter_grad(lambda m: total(m, "newton")))(hnn)
-    gb = eqx.filter_jit(eqx.filter_grad(lambda m: total(m, "fixed_point")))(hnn)
+    ga = eqx.filter_jit(eqx.filter_grad(lambda m: jnp.sum(roll(m, "newton") ** 2)))(hnn)
+    gb = eqx.filter_jit(eqx.filter_grad(lambda m: jnp.sum(roll(m, "fixed_point") ** 2)))(hnn)
     la, lb = jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)
     assert max(float(jnp.max(jnp.abs(u - v))) for u, v in zip(la, lb, strict=True)) < 1e-7
 
     # implicit midpoint conserves a quadratic energy exactly: the true spring
     spring = nn.HNN(2, width=4)
     spring = eqx.tree_at(lambda m: m.H_net, spring, lambda x: 0.5 * jnp.sum(x**2))
-    xs = roll(spring, x0, 0.0, 0.1, 200)
+    xs = roll(spring, "newton", 200)
     H = 0.5 * jnp.sum(xs**2, -1)
     assert float(jnp.max(jnp.abs(H - H[0]))) < 1e-12
 

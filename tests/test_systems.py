@@ -279,13 +279,18 @@ def test_stochastic_rotation_mean_decays():
 # --------------------------------------------------------------- registry
 @pytest.mark.parametrize("name", sorted(systems.REGISTRY))
 def test_registry_builds_every_system(name):
+    from sphnn.constrained import ConstrainedPHS
+
     sys = systems.get(name)
-    assert isinstance(sys, sphnn.PHS)
+    assert isinstance(sys, sphnn.PHS | ConstrainedPHS)
     assert sys.name == name
     x0 = jnp.asarray(systems.initial_state(name))
     assert x0.shape == (sys.state_dim,)
     assert sys.input_dim >= 1  # every reference system has an input port
-    assert np.isfinite(np.asarray(sys.drift(0.0, x0))).all()
+    if isinstance(sys, ConstrainedPHS):  # a DAE: a consistent initial state, no drift
+        assert float(sys.constraint_residual(0.0, x0)) < 1e-12
+    else:
+        assert np.isfinite(np.asarray(sys.drift(0.0, x0))).all()
     assert set(dict(sys.params)) <= set(systems.parameters(name))
     assert systems.REGISTRY[name].summary
 

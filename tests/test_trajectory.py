@@ -219,8 +219,8 @@ def test_given_increments_are_used(noisy):
 
 # ------------------------------------------------------ invalid arguments
 def test_unknown_scheme():
-    with pytest.raises(ValueError, match="unknown scheme 'rk4'; expected one of"):
-        sphnn.simulate(mass_spring(), jnp.array([1.0, 0.0]), 1.0, 0.1, scheme="rk4")
+    with pytest.raises(ValueError, match="unknown scheme 'rk5'; expected one of"):
+        sphnn.simulate(mass_spring(), jnp.array([1.0, 0.0]), 1.0, 0.1, scheme="rk5")
 
 
 def test_x0_wrong_length():

@@ -32,6 +32,7 @@ from .interconnect import (  # noqa: E402
     replicate,
 )
 from .simulate import SimulationError, simulate  # noqa: E402
+from .solve import Solution, solve, solve_adaptive  # noqa: E402
 from .structure import PHS, canonical_J  # noqa: E402
 from .trajectory import Trajectory  # noqa: E402
 
@@ -39,8 +40,9 @@ __all__ = [
     "Ledger", "PassivityReport", "check_passivity", "energy_ledger",
     "Coupling", "DiracStructure", "ImplicitDiracError", "compose", "damper", "feedback", "gyrator",
     "interconnect", "replicate",
-    "PHS", "SimulationError", "Trajectory", "calculus", "canonical_J", "coisotropy_residual",
-    "enable_x64", "generator", "ito_correction", "schemes", "simulate", "systems",
+    "PHS", "SimulationError", "Solution", "Trajectory", "calculus", "canonical_J",
+    "coisotropy_residual",
+    "enable_x64", "generator", "ito_correction", "schemes", "simulate", "solve", "solve_adaptive", "systems",
 ]
 
 

@@ -34,18 +34,28 @@ def _dense_columns(sys, t, x, u):
 
 
 def drift_correction(sys, t, x: Float[Array, " n"], u, mask) -> Float[Array, " n"]:
-    """``½ Σ_{k ∈ mask} Σ_l C_kl (D B_k)(x) B_l(x)`` (SPEC §1, Theorem ``conv``).
+    """``½ Σ_{k ∈ mask} Σ_l C_kl (D B_k)(x) B_l(x)`` (the Itô–Stratonovich
+    conversion theorem of arXiv:2509.06674, with its missing ½ restored).
 
-    ``B`` stacks every Brownian column ``[ε_S V_S, ε_C G diag(u), Σ]``; the input
-    ``u`` is held fixed over the step (zero-order hold). With ``mask`` the
-    Stratonovich columns this is the Itô correction; with the Itô columns it is
-    the (negated) Stratonovich correction.
+    ``B`` stacks every Brownian column ``[ε_S V_S, ε_C G diag(u), Σ]``. ``u`` is
+    either an input *value* (held fixed over the step: zero-order hold, ``D``
+    acts on ``G`` only) or a state *feedback* ``u(t, x)``: then the control
+    columns are ``ε_C G(x) diag(u(t, x))`` and ``D`` includes ``∂u/∂x`` — the
+    Stratonovich SDE whose control column is ``G(x) u(x)``, the one every
+    scheme converges to. ``None`` means the system's default input, read as
+    a feedback. With ``mask`` the Stratonovich columns this is the Itô
+    correction; with the Itô columns it is the (negated) Stratonovich
+    correction.
     """
     mask = np.asarray(mask, dtype=bool)
     if not mask.any():
         return jnp.zeros_like(x)
-    u = sys.default_input(t, x) if (u is None and sys.input_dim) else u
-    Bfun = lambda z: _dense_columns(sys, t, z, u)
+    if u is None and sys.input_dim:
+        u = sys.default_input
+    if callable(u):
+        Bfun = lambda z: _dense_columns(sys, t, z, u(t, z))
+    else:
+        Bfun = lambda z: _dense_columns(sys, t, z, u)
     B, lin = jax.linearize(Bfun, x)
     W = B if sys.correlation is None else B @ sys.correlation
     ks = np.flatnonzero(mask)
@@ -77,7 +87,9 @@ def _trace_term(sys, phi, t, x, u) -> Float[Array, ""]:
     basis = jnp.eye(M, dtype=jnp.result_type(x)) if L is None else L.T
 
     def quad(w):
-        v = sys.noise_increment(t, x, w, u)
+        # Σ may be stored in another precision than x (a float32 file analysed in
+        # float64): the tangent must have the dtype of the primal.
+        v = jnp.asarray(sys.noise_increment(t, x, w, u), dtype=jnp.result_type(x))
         _, hv = jax.jvp(jax.grad(phi), (x,), (v,))
         return jnp.vdot(v, hv)
 

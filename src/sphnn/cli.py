@@ -19,22 +19,92 @@ console = Console(stderr=True)
 out = Console()
 
 
+def error_message(err: BaseException) -> str:
+    """One line for an exception: ``OSError``s name the path and the reason (not
+    ``17``), a ``UnicodeDecodeError`` says the file is not text (not ``utf-8``)."""
+    if isinstance(err, UnicodeDecodeError):
+        return (f"the input is not {err.encoding} text (byte {err.start}: "
+                f"{err.reason}); expected a text file such as CSV or JSON")
+    if isinstance(err, OSError) and err.strerror:
+        where = f"{err.filename}: " if err.filename else ""
+        return f"{where}{err.strerror}"
+    if isinstance(err, KeyError) and err.args:
+        return str(err.args[0])
+    return str(err) or type(err).__name__
+
+
 def user_errors(fn):
-    """Turn the library's clear errors into one red line and exit code 2."""
+    """Turn every error into one red line, never a traceback: errors a user can
+    fix (bad values, files, memory) exit with code 2, an interrupt with 130,
+    anything unforeseen with 1 (``SPHNN_DEBUG=1`` shows its traceback)."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        import os
+
+        from .resources import RunTooLargeError
         from .simulate import SimulationError
 
         try:
             return fn(*args, **kwargs)
-        except (ValueError, KeyError, FileExistsError, FileNotFoundError,
-                SimulationError) as err:
-            message = err.args[0] if err.args else str(err)
-            console.print(f"[bold red]error:[/] {message}")
+        except (typer.Exit, typer.Abort):
+            raise
+        except KeyboardInterrupt:
+            console.print("[bold red]interrupted:[/] nothing was written or replaced")
+            raise typer.Exit(130) from None
+        except (ValueError, KeyError, TypeError, OSError, SimulationError, RunTooLargeError,
+                MemoryError, OverflowError) as err:
+            if os.environ.get("SPHNN_DEBUG") and isinstance(err, TypeError):
+                raise
+            console.print(f"[bold red]error:[/] {error_message(err)}")
             raise typer.Exit(2) from None
+        except Exception as err:
+            if os.environ.get("SPHNN_DEBUG"):
+                raise
+            text = error_message(err)
+            if "RESOURCE_EXHAUSTED" in text or "out of memory" in text.lower():
+                console.print("[bold red]error:[/] the device ran out of memory; use fewer "
+                              "--paths, a larger --save-every or a smaller system")
+                raise typer.Exit(2) from None
+            console.print(f"[bold red]error:[/] {type(err).__name__}: {text.splitlines()[0]}"
+                          " (unexpected; SPHNN_DEBUG=1 shows the traceback)")
+            raise typer.Exit(1) from None
 
     return wrapper
+
+
+def check_number(option: str, value, *, low=None, strict: bool = True, integer: bool = False):
+    """Refuse a CLI number outside ``(low, ∞)`` (``[low, ∞)`` when not ``strict``),
+    NaN or infinite, naming the option and what was expected."""
+    import math
+
+    if value is None:
+        return value
+    if not math.isfinite(value):
+        raise ValueError(f"{option} must be a finite number, got {value}")
+    if low is not None and (value <= low if strict else value < low):
+        kind = "an integer" if integer else "a number"
+        bound = f"> {low:g}" if strict else f"≥ {low:g}"
+        raise ValueError(f"{option} must be {kind} {bound}, got {value}")
+    return value
+
+
+def check_settings(system: str, params: dict) -> dict:
+    """``--set`` values of the right kind for ``system``: a number where the
+    default is a number, ``true``/``false`` where it is a flag."""
+    from . import systems as registry
+
+    defaults = registry.parameters(system)
+    for k, v in params.items():
+        if k not in defaults:
+            continue  # the registry names unknown keys with the known ones
+        d = defaults[k]
+        if isinstance(d, bool):
+            if not isinstance(v, bool):
+                raise ValueError(f"--set {k} expects true or false (default {d}), got {v!r}")
+        elif isinstance(d, int | float) and isinstance(v, str):
+            raise ValueError(f"--set {k} expects a number (default {d!r}), got {v!r}")
+    return params
 
 
 def parse_value(text: str):
@@ -79,6 +149,12 @@ def systems():
     out.print(table)
 
 
+def _scheme_names() -> str:
+    from .schemes import SCHEMES
+
+    return ", ".join(sorted(SCHEMES))
+
+
 @app.command()
 @user_errors
 def simulate(
@@ -87,11 +163,13 @@ def simulate(
     paths: int = typer.Option(100, "--paths", help="number of paths"),
     t1: float = typer.Option(10.0, "--t1", help="final time"),
     dt: float = typer.Option(0.01, "--dt", help="time step"),
-    scheme: str = typer.Option("euler_maruyama", "--scheme", help="integration scheme"),
+    scheme: str = typer.Option("euler_maruyama", "--scheme", help="integration scheme: "
+                               + _scheme_names()),
     seed: int = typer.Option(0, "--seed", help="seed of the jax.random key"),
     save_every: int = typer.Option(1, "--save-every", help="keep every k-th state"),
     x0: str = typer.Option(None, "--x0", help="initial state, comma separated"),
-    out_file: Path = typer.Option(..., "--out", help="output .npz file"),
+    out_file: Path = typer.Option(..., "--out", help="output file: .npz (paths + JSON meta, what "
+                                  "`sphnn passivity` reads) or .csv (trajectory, t, q, p, ...)"),
     force: bool = typer.Option(False, "--force", help="overwrite an existing output file"),
     x64: bool = typer.Option(False, "--x64", help="simulate in float64"),
 ):
@@ -102,24 +180,50 @@ def simulate(
     from . import enable_x64
     from . import simulate as run
     from . import systems as registry
+    from .outputs import check_output_file
+    from .resources import check_run_memory, check_time_grid
     from .schemes import get_scheme
 
     if x64:
         enable_x64(True)
-    if out_file.exists() and not force:
-        raise FileExistsError(f"{out_file} exists; pass --force to overwrite it")
+    check_output_file(out_file, force=force,
+                      suffix=".csv" if out_file.suffix == ".csv" else ".npz")
+    check_number("--paths", paths, low=1, strict=False, integer=True)
+    check_number("--save-every", save_every, low=1, strict=False, integer=True)
+    check_number("--t1", t1)
+    check_number("--dt", dt, low=0)
     get_scheme(scheme)  # fail on an unknown scheme before building anything
-    params = parse_settings(set_)
+    params = check_settings(system, parse_settings(set_))
     sys = registry.get(system, **params)
-    start = (jnp.asarray(parse_value(x0), dtype=float).reshape(-1) if x0 is not None
+    start = (_parse_state(x0, sys.state_dim) if x0 is not None
              else registry.initial_state(system, **params))
+    n_steps = check_time_grid(0.0, t1, dt, dtype=jnp.zeros(()).dtype)
+    check_run_memory(sys, paths, n_steps, save_every=save_every, scheme=scheme)
     traj = run(sys, start, t1, dt, key=jax.random.key(seed), n_paths=paths, scheme=scheme,
                save_every=save_every, progress=console.is_terminal, meta={"seed": seed})
-    traj.save(out_file, overwrite=force)
+    if out_file.suffix == ".csv":  # a table for `sphnn train --data` and other tools
+        traj.to_csv(out_file, overwrite=force)
+    else:
+        traj.save(out_file, overwrite=force)
     H = jax.vmap(jax.vmap(sys.hamiltonian))(traj.x)
     out.print(f"wrote {out_file}: {traj.n_paths} paths × {traj.n_times} times × "
               f"{traj.state_dim} states ({scheme}); E[H] {float(H[:, 0].mean()):.6g} → "
               f"{float(H[:, -1].mean()):.6g}")
+
+
+def _parse_state(text: str, n: int):
+    import jax.numpy as jnp
+    import numpy as np
+
+    value = parse_value(text)
+    values = value if isinstance(value, list) else [value]
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+        raise ValueError(f"--x0 expects {n} comma-separated numbers, got {text!r}")
+    x = np.asarray(values, dtype=float)
+    if x.shape != (n,) or not np.all(np.isfinite(x)):
+        raise ValueError(f"--x0 expects {n} finite comma-separated numbers (the state "
+                         f"dimension), got {text!r}")
+    return jnp.asarray(x, dtype=jnp.zeros(()).dtype)
 
 
 @app.command()
@@ -203,11 +307,17 @@ def passivity(
 
 def _train_help() -> str:
     from .nn.cli_commands import defaults_help
+    from .nn.data import CSV_LAYOUT
 
     return ("Train a port-Hamiltonian network on data generated from a reference system "
             "(--system) or on your trajectories (--data .npz/.csv), evaluate it on test "
             "trajectories, and write OUT (checkpoint, history, metrics). Data defaults: "
-            + defaults_help() + ".")
+            + defaults_help() + ".\n\nUnset --loss, --lam, --batch-size and --lr take the "
+            "defaults of sphnn.nn.defaults: for --model stochastic-phnn the centred "
+            "drift-diffusion loss (λ = 1, unbiased ΣΣᵀ; the paper's loss is --no-centred "
+            "--lam 100) on batches of 4096, otherwise qp on batches of 256; lr 3e-3.\n\n"
+            "CSV layout (--data FILE.csv; .npz: arrays t (T,) or (N, T), x (N, T, n), "
+            "optional dx, energy, u): " + CSV_LAYOUT)
 
 
 @app.command(help=_train_help())
@@ -216,8 +326,24 @@ def train(
     system: str = typer.Option(None, "--system", help="a name from `sphnn systems`"),
     set_: list[str] = typer.Option(None, "--set", help="system parameter k=v (repeatable)"),
     data: Path = typer.Option(None, "--data", help="your trajectories (.npz or .csv)"),
-    model: str = typer.Option("phnn", "--model", help="phnn, sphnn, mlp or hnn"),
-    loss: str = typer.Option("qp", "--loss", help="qp, dd (drift-diffusion), ver, rk4 or nll"),
+    model: str = typer.Option("phnn", "--model",
+                              help="phnn, stochastic-phnn, mlp or hnn (sphnn: deprecated alias "
+                                   "of stochastic-phnn)"),
+    loss: str = typer.Option(None, "--loss", help="qp, dd (drift-diffusion), ver, rk4 or nll "
+                             "(default: dd for stochastic-phnn, else qp)"),
+    time_column: str = typer.Option(None, "--time-column", help="CSV: the time column "
+                                    "(default: t or time)"),
+    trajectory_column: str = typer.Option(None, "--trajectory-column",
+                                          help="CSV: the trajectory id column (default: "
+                                               "trajectory, traj, path, run or id)"),
+    state_columns: str = typer.Option(None, "--state-columns",
+                                      help="CSV: state columns, comma separated, in the order "
+                                           "x = (q, p) (default: q, p / q1.., p1.. / x1..)"),
+    input_columns: str = typer.Option(None, "--input-columns",
+                                      help="CSV: input columns (default: u, u1..)"),
+    ignore_columns: str = typer.Option(None, "--ignore-columns",
+                                       help="CSV: columns to skip (others not recognised are "
+                                            "refused)"),
     steps: int = typer.Option(2000, "--steps", help="optimiser steps"),
     seed: int = typer.Option(0, "--seed", help="seed for data, initialisation and batches"),
     out_dir: Path = typer.Option(..., "--out", help="output folder"),
@@ -225,25 +351,56 @@ def train(
     n_test: int = typer.Option(None, "--n-test", help="test trajectories"),
     t1: float = typer.Option(None, "--t1", help="final time of each trajectory"),
     dt: float = typer.Option(None, "--dt", help="sampling interval"),
-    batch_size: int = typer.Option(256, "--batch-size", help="minibatch size"),
-    lr: float = typer.Option(3e-3, "--lr", help="peak learning rate (cosine decay)"),
+    batch_size: int = typer.Option(None, "--batch-size",
+                                   help="minibatch size (default: 4096 stochastic, 256 else)"),
+    lr: float = typer.Option(None, "--lr", help="peak learning rate (cosine decay) "
+                             "(default: 3e-3)"),
     width: int = typer.Option(64, "--width", help="hidden width of the networks"),
-    lam: float = typer.Option(100.0, "--lam", help="λ of the drift-diffusion loss"),
+    lam: float = typer.Option(None, "--lam", help="λ of the drift-diffusion loss "
+                              "(default: 1 centred, 100 uncentred)"),
     alpha: float = typer.Option(1e-5, "--alpha", help="α (ℓ1 on Σ) of the drift-diffusion loss"),
     lam_e: float = typer.Option(1.0, "--lam-e", help="λ_E of the VER loss"),
-    centred: bool = typer.Option(False, "--centred", help="centred drift-diffusion variant"),
-    coisotropic: bool = typer.Option(False, "--coisotropic", help="sphnn: project Σ"),
-    x64: bool = typer.Option(False, "--x64", help="train in float64"),
+    centred: bool = typer.Option(True, "--centred/--no-centred",
+                                 help="centred (unbiased) drift-diffusion loss, or the paper's"),
+    dissipation: str = typer.Option("momenta", "--dissipation",
+                                    help="stochastic-phnn: R on the momenta only (momenta), "
+                                         "any PSD R (full) or none"),
+    separable: bool = typer.Option(False, "--separable/--no-separable",
+                                   help="H = T(p) + V(q)"),
+    kinetic: str = typer.Option("quadratic", "--kinetic",
+                                help="with --separable: T(p) = ½pᵀM⁻¹p (quadratic) or learned"),
+    mass: float = typer.Option(None, "--mass", help="known mass M (implies --separable, "
+                               "quadratic kinetic energy)"),
+    coisotropic: bool = typer.Option(False, "--coisotropic/--no-coisotropic",
+                                     help="stochastic-phnn: project Σ (passive by construction)"),
+    x64: bool = typer.Option(False, "--x64/--x32", help="train in float64 or float32"),
     force: bool = typer.Option(False, "--force", help="overwrite a non-empty output folder"),
 ):
     from .nn.cli_commands import metrics_rows
     from .nn.cli_commands import train as run_train
 
+    for option, value, low, strict in (("--steps", steps, 1, False),
+                                       ("--batch-size", batch_size, 1, False),
+                                       ("--width", width, 1, False),
+                                       ("--n-traj", n_traj, 1, False),
+                                       ("--n-test", n_test, 1, False),
+                                       ("--t1", t1, 0, True), ("--dt", dt, 0, True),
+                                       ("--lr", lr, 0, True), ("--lam", lam, 0, False),
+                                       ("--alpha", alpha, 0, False),
+                                       ("--lam-e", lam_e, 0, False),
+                                       ("--mass", mass, 0, True)):
+        check_number(option, value, low=low, strict=strict, integer=isinstance(value, int))
+    settings = parse_settings(set_)
+    if system is not None:
+        check_settings(system, settings)
     metrics = run_train(
-        out=out_dir, system=system, settings=parse_settings(set_), data_file=data, model=model,
+        out=out_dir, system=system, settings=settings, data_file=data,
+        columns=_columns(time_column, trajectory_column, state_columns, input_columns,
+                         ignore_columns), model=model,
         loss=loss, steps=steps, seed=seed, n_traj=n_traj, n_test=n_test, t1=t1, dt=dt,
         batch_size=batch_size, lr=lr, width=width, lam=lam, alpha=alpha, lam_E=lam_e,
-        centred=centred, coisotropic=coisotropic, x64=x64, overwrite=force,
+        centred=centred, coisotropic=coisotropic, dissipation=dissipation, separable=separable,
+        kinetic=kinetic, mass=mass, x64=x64, overwrite=force,
         progress=console.is_terminal, log=console.print,
     )
     _metrics_table(f"test metrics ({out_dir})", metrics_rows(metrics))
@@ -251,16 +408,51 @@ def train(
 
 @app.command()
 @user_errors
-def evaluate(directory: Path = typer.Argument(..., help="a folder written by `sphnn train`")):
-    """Evaluate a trained model on its test trajectories and print the metrics table."""
+def evaluate(
+    directory: Path = typer.Argument(..., help="a folder written by `sphnn train`"),
+    data: Path = typer.Option(None, "--data", help="evaluate on your trajectories (.npz/.csv) "
+                              "instead of the run's test.npz"),
+    seed: int = typer.Option(None, "--seed", help="key of the stochastic rollouts (default: the "
+                             "run's, which reproduces train's numbers)"),
+    reference: str = typer.Option(None, "--reference", help="the true system (a name from "
+                                  "`sphnn systems`) to compare σ, drift and energy with"),
+    set_: list[str] = typer.Option(None, "--set", help="parameter k=v of --reference"),
+    time_column: str = typer.Option(None, "--time-column", help="CSV: the time column"),
+    trajectory_column: str = typer.Option(None, "--trajectory-column",
+                                          help="CSV: the trajectory id column"),
+    state_columns: str = typer.Option(None, "--state-columns", help="CSV: state columns"),
+    input_columns: str = typer.Option(None, "--input-columns", help="CSV: input columns"),
+    ignore_columns: str = typer.Option(None, "--ignore-columns", help="CSV: columns to skip"),
+    out_file: Path = typer.Option(None, "--out", help="also write the metrics to this .json"),
+    force: bool = typer.Option(False, "--force", help="overwrite an existing --out file"),
+):
+    """Evaluate a trained model (on its test trajectories by default: the numbers
+    `sphnn train` printed) and print the metrics table."""
     from .nn.cli_commands import evaluate_dir, metrics_rows
     from .nn.train import CheckpointError
 
+    settings = parse_settings(set_)
+    if reference is not None:
+        check_settings(reference, settings)
     try:
-        metrics = evaluate_dir(directory, log=console.print)
+        metrics = evaluate_dir(directory, data_file=data, seed=seed, reference=reference,
+                               settings=settings,
+                               columns=_columns(time_column, trajectory_column, state_columns,
+                                                input_columns, ignore_columns),
+                               out_file=out_file, overwrite=force, log=console.print)
     except CheckpointError as err:
         raise ValueError(str(err)) from None
     _metrics_table(f"test metrics ({directory})", metrics_rows(metrics))
+
+
+def _columns(time_column, trajectory_column, state_columns, input_columns,
+             ignore_columns) -> dict:
+    """The CSV column options as keyword arguments of ``load_trajectories``."""
+    split = lambda text: None if text is None else [c.strip() for c in text.split(",") if c]
+    out = {"time_column": time_column, "trajectory_column": trajectory_column,
+           "state_columns": split(state_columns), "input_columns": split(input_columns),
+           "ignore_columns": split(ignore_columns)}
+    return {k: v for k, v in out.items() if v is not None}
 
 
 def _metrics_table(title, rows):
@@ -270,6 +462,11 @@ def _metrics_table(title, rows):
     for name, value in rows:
         table.add_row(name, value)
     out.print(table)
+
+
+from .cli_control import register as _register_control  # noqa: E402
+
+_register_control(app, user_errors, parse_settings, console, out)
 
 
 def main():  # pragma: no cover

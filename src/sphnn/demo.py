@@ -15,7 +15,6 @@ One pass through what sphnn does, on the stochastic damped oscillator
 
 from __future__ import annotations
 
-import shutil
 import time
 from pathlib import Path
 
@@ -29,6 +28,7 @@ from .experiments.base import Claim, Result
 from .experiments.report import write_experiment, write_index
 from .moments import gaussian_moments, quadratic_expectation
 from .nn import StochasticPHNN, drift_diffusion_loss, fit, generate
+from .outputs import staged_output
 from .simulate import simulate
 from .systems import mass_spring
 
@@ -41,15 +41,15 @@ SETTINGS = {
 }
 
 
+@staged_output(out="out_dir", force="force", known=("demo", "index.html"), command="sphnn demo")
 def run_demo(out_dir, *, fast: bool = False, force: bool = False, seed: int = 0,
              log=print) -> dict:
-    """Run the demo into ``out_dir`` (refuses a non-empty folder unless ``force``)."""
+    """Run the demo into ``out_dir`` (refuses a non-empty folder unless ``force``).
+
+    The run is built in a temporary sibling folder and swapped in only when it
+    succeeded: a failing ``force`` run keeps the previous demo, and ``force``
+    never replaces a folder holding files sphnn did not write."""
     out_dir = Path(out_dir)
-    if out_dir.exists() and any(out_dir.iterdir()):
-        if not force:
-            raise FileExistsError(
-                f"{out_dir} exists and is not empty; pass --force to replace it")
-        shutil.rmtree(out_dir)
     folder = out_dir / "demo"
     figures = folder / "figures"
     figures.mkdir(parents=True)
@@ -132,10 +132,12 @@ def run_demo(out_dir, *, fast: bool = False, force: bool = False, seed: int = 0,
         Claim("the noise injects σ²/2 per unit time", f"∫σ²/2 dt = {sigma**2 / 2 * T:.3f}",
               f"ledger: injected {balance['injected']:.3f}",
               abs(balance["injected"] - sigma**2 / 2 * T) < 1e-9),
+        # Only the drift (J − R)∇H is checked: beside a free H_θ the split into R_θ and H_θ
+        # is not identifiable, so R_θ is recorded in metrics.json but not claimed.
         Claim("learned drift", "(J − R)∇H of the true system",
-              f"relative RMS error {drift_error:.3f} on the visited states; R_θ = "
-              f"[[{R_hat[0, 0]:.2f}, {R_hat[0, 1]:.2f}], [{R_hat[1, 0]:.2f}, {R_hat[1, 1]:.2f}]]",
-              drift_error < 0.2, "R alone is not identifiable beside a free H_θ (true diag(0, c))"),
+              f"relative RMS error {drift_error:.3f} on the visited states",
+              drift_error < 0.2, "R_θ itself is not compared: beside a free H_θ it is not "
+              "identifiable (impose R_mask or a Separable H to learn the physical one)"),
         Claim("learned noise", f"σ_p = {sigma}", f"σ_θ,p = {sigma_hat[1]:.3f}",
               abs(sigma_hat[1] - sigma) < 0.2 * sigma),
         Claim("learned law from x₀ = (1, 0)", "mean and variance over time of the true SDE",

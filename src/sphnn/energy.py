@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import equinox as eqx
@@ -110,7 +110,8 @@ def energy_ledger(sys, traj) -> Ledger:
     balances are used where the trajectory carries them. The martingale term
     needs ``traj.dW`` (``simulate(..., keep_increments=True)``, the default);
     without it the term is zero and its energy stays in the residual."""
-    x = jnp.asarray(traj.x)
+    # Analyse in the working precision whatever precision the file was saved in.
+    x = jnp.asarray(traj.x, dtype=jnp.result_type(float))
     P, T, n = x.shape
     if n != sys.state_dim:
         raise ValueError(f"trajectory has {n} state components, the system {sys.state_dim}")
@@ -315,9 +316,64 @@ def check_passivity(sys, traj, kind: str = "weak", confidence: float = 0.99, *,
     ledger = energy_ledger(sys, traj) if ledger is None else ledger
     z = float(ndtri(1.0 - (1.0 - confidence) / 2.0))
     atol = float(tol) if tol is not None else 1e-9 * (1.0 + float(jnp.mean(jnp.abs(ledger.H0))))
+    finding = ledger_finding(sys, traj, ledger, atol)
+    # A residual of the size of the stored energy is no rounding term: nothing is
+    # forgiven then, and the verdict says that the structure or the scheme is wrong.
+    allowed = ledger.residual if finding is None else jnp.zeros_like(ledger.residual)
     ctx = _Context(sys=sys, traj=traj, ledger=ledger, z=z, atol=atol, confidence=confidence,
-                   max_states=max_states)
-    return {"strong": _strong, "weak": _weak, "msp": _msp, "discrete": _discrete}[kind](ctx)
+                   max_states=max_states, allowed_residual=allowed)
+    report = {"strong": _strong, "weak": _weak, "msp": _msp, "discrete": _discrete}[kind](ctx)
+    if finding is None:
+        return report
+    return replace(report, verdict=finding["message"] + " " + report.verdict,
+                   conditions={**report.conditions, LEDGER_CONDITION: False},
+                   details={**report.details, "ledger_finding": {
+                       k: v for k, v in finding.items() if k != "message"}})
+
+
+# The ledger's residual must stay below this fraction of the energy scale
+# max_t E|H(X_t)| for the run to be read as following its structure.
+RESIDUAL_FINDING = 0.25
+LEDGER_CONDITION = "the energy ledger closes (|E residual| ≤ 25 % of max_t E|H(X_t)|)"
+
+
+def ledger_finding(sys, traj, ledger: Ledger, atol: float = 0.0,
+                   threshold: float = RESIDUAL_FINDING) -> dict | None:
+    """``None`` when the ledger's numerical residual is small; else a finding:
+    ``ratio`` = ``max_t |E residual_t| / max_t E|H(X_t)|`` above ``threshold``
+    (Euler–Maruyama on a damped oscillator at ``dt = 0.01``: about 0.05),
+    the time it peaks, the structural defect found on the visited states (J
+    not skew, R not PSD, via :meth:`PHS.validate`) if any, and a message saying
+    that the structure or the scheme is wrong."""
+    res = np.abs(np.asarray(ledger.residual, float).mean(axis=0))
+    H = np.abs(np.asarray(ledger.stored, float) + np.asarray(ledger.H0, float)[:, None])
+    scale = max(float(H.mean(axis=0).max()), atol, 1e-300)
+    k = int(np.argmax(res))
+    ratio = float(res[k]) / scale
+    if not (ratio > threshold and res[k] > 10 * atol):
+        return None
+    defect = None
+    validate = getattr(sys, "validate", None)
+    if validate is not None:
+        x = np.asarray(traj.x, float)
+        states = x.reshape(-1, x.shape[-1])
+        states = states[:: max(1, states.shape[0] // 64)][:64]
+        try:
+            validate(states)
+        except ValueError as err:
+            defect = str(err)
+    t = float(np.asarray(ledger.t)[k])
+    cause = (f"the structure is wrong on the visited states: {defect}" if defect else
+             "the structure (J skew, R ⪰ 0 on the visited states: check with "
+             "sys.validate(traj.x.reshape(-1, n))) or the scheme is wrong (a step too coarse: "
+             "use a smaller dt or a structure-preserving scheme such as midpoint or "
+             "discrete_gradient)")
+    message = (f"The energy ledger does not close: its numerical residual |E residual| reaches "
+               f"{_g(res[k])} at t = {_g(t)}, {100 * ratio:.3g} % of the energy scale "
+               f"max_t E|H(X_t)| = {_g(scale)}, so it is a finding, not a rounding term: "
+               f"{cause}. No residual is forgiven in the verdict below.")
+    return {"ratio": ratio, "residual": float(res[k]), "scale": scale, "t": t,
+            "structure_defect": defect, "message": message}
 
 
 @dataclass
@@ -329,6 +385,7 @@ class _Context:
     atol: float
     confidence: float
     max_states: int
+    allowed_residual: object = None  # the residual forgiven as discretisation error
 
 
 def _pct(confidence):
@@ -370,6 +427,7 @@ def _mean_test(t, excess, residual, z, atol, deterministic=False):
         allowance=float(allow.max()),
         n_violated=int(violated.sum()), n_times=int(violated.size),
         first_violation=float(t_np[np.argmax(violated)]) if violated.any() else None,
+        violated=violated,
         k_straddle=int(np.argmax(hi_m)),
         series=dict(t=np.asarray(t, float), mean=mean, lo=lo, hi=hi, allowance=allow),
     )
@@ -390,7 +448,7 @@ def _strong(ctx: _Context) -> PassivityReport:
     L = ctx.ledger
     supply = np.asarray(port_supply(ctx.sys, ctx.traj, L), float)
     stored = np.asarray(L.stored, float)
-    allow = np.abs(np.asarray(L.residual, float)) + ctx.atol
+    allow = np.abs(np.asarray(ctx.allowed_residual, float)) + ctx.atol
     excess = (stored - supply)[:, 1:]
     beyond = excess - allow[:, 1:] + ctx.atol  # excess beyond the numerical error
     bad = beyond > ctx.atol
@@ -454,7 +512,7 @@ def _weak(ctx: _Context) -> PassivityReport:
     L = ctx.ledger
     supply = np.asarray(port_supply(ctx.sys, ctx.traj, L), float)
     excess = np.asarray(L.stored, float) - supply
-    r = _mean_test(L.t, excess, L.residual, ctx.z, ctx.atol, not ctx.sys.noise_dim)
+    r = _mean_test(L.t, excess, ctx.allowed_residual, ctx.z, ctx.atol, not ctx.sys.noise_dim)
     P = excess.shape[0]
     details = _mean_details(r, P, ctx, L)
     holds = r["holds"]
@@ -466,12 +524,15 @@ def _weak(ctx: _Context) -> PassivityReport:
             f"system never stored more energy than it was supplied; the largest expected "
             f"excess E[ΔH − supply] is {_g(r['margin'])} ({band}) at t = {_g(r['t_worst'])}.")
     elif holds is False:
+        tv = np.asarray(r["series"]["t"], float)[1:][r["violated"]]
+        when = ("at every saved time" if r["n_violated"] == r["n_times"] else
+                f"at {r['n_violated']} of {r['n_times']} saved times, between "
+                f"t = {_g(tv[0])} and t = {_g(tv[-1])}")
         verdict = (
-            f"Not weakly passive: on average the system stores more energy than it is "
-            f"supplied. The expected excess E[ΔH − supply] reaches {_g(r['margin'])} ({band}) "
-            f"at t = {_g(r['t_worst'])}; its lower confidence bound is above zero at "
-            f"{r['n_violated']} of {r['n_times']} saved times, first at "
-            f"t = {_g(r['first_violation'])}. {_causes(L)}.")
+            f"Not weakly passive: the expected stored energy E[H(X_t) − H(X_0)] exceeds the "
+            f"expected supply with {_pct(ctx.confidence)} confidence {when}. The expected "
+            f"excess E[ΔH − supply] reaches {_g(r['margin'])} ({band}) at "
+            f"t = {_g(r['t_worst'])}. {_causes(L)}.")
     else:
         verdict = (
             f"Inconclusive: the {_pct(ctx.confidence)} band of the expected excess "
@@ -520,7 +581,7 @@ def _msp(ctx: _Context) -> PassivityReport:
     drift_ok = drift_max <= rate_tol
     # empirical: V_t = H(X_t) − ∫uᵀy ds, E V_t ≤ E V_0 (Itô ds supply)
     V = np.asarray(L.stored, float) - np.asarray(L.supplied, float)
-    r = _mean_test(L.t, V, L.residual, ctx.z, ctx.atol, not sys.noise_dim)
+    r = _mean_test(L.t, V, ctx.allowed_residual, ctx.z, ctx.atol, not sys.noise_dim)
     emp_ok = r["holds"]
     conditions = {
         "R ⪰ 0 on the visited states": r_ok,
@@ -647,7 +708,7 @@ def _discrete(ctx: _Context) -> PassivityReport:
     L = ctx.ledger
     supply = np.asarray(port_supply(ctx.sys, ctx.traj, L), float)
     d = np.diff(np.asarray(L.stored, float) - supply, axis=1)  # ΔH^k − h (y^k)ᵀu^k
-    res = np.diff(np.asarray(L.residual, float), axis=1)
+    res = np.diff(np.asarray(ctx.allowed_residual, float), axis=1)
     P = d.shape[0]
     mean, se, lo, hi = _band(d, ctx.z, not ctx.sys.noise_dim)
     allow = np.abs(res.mean(axis=0)) + ctx.atol
@@ -674,12 +735,14 @@ def _discrete(ctx: _Context) -> PassivityReport:
             f"{_g(margin)} ({band}) at step {k} (t = {_g(t[k])}).")
     elif holds is False:
         kv = int(np.argmax(violated))
+        kw = int(np.flatnonzero(violated)[np.argmax(mean[violated])])  # worst flagged step
         verdict = (
             f"Not passive as a discrete-time system (eq. eq:passive, h = {_g(h)}): in "
             f"{int(violated.sum())} of {d.shape[1]} steps the expected energy increase "
             f"E[ΔH^k] exceeds the expected supply h E[(y^k)ᵀu^k] with "
-            f"{_pct(ctx.confidence)} confidence, first at step {kv} (t = {_g(t[kv])}); worst "
-            f"excess {_g(margin)} per step at step {k}. {_causes(L)}.")
+            f"{_pct(ctx.confidence)} confidence, first at step {kv} (t = {_g(t[kv])}); the "
+            f"worst of these steps is {kw} (t = {_g(t[kw])}), excess {_g(mean[kw])} per step. "
+            f"{_causes(L)}.")
     else:
         verdict = (
             f"Inconclusive (discrete passivity, h = {_g(h)}): no step shows a significant "
@@ -705,7 +768,16 @@ def check_passivity_file(path: str | Path, kind: str = "weak", confidence: float
     if name is None or name not in systems.REGISTRY:
         raise ValueError(f"{path}: the system {name!r} in the file's meta is not a reference "
                          f"system, so it cannot be rebuilt; call sphnn.check_passivity(sys, traj)")
-    sys = systems.get(name, **(meta.get("params") or {}))
+    from .resources import check_analysis_memory, expected_state_dim
+
+    params = meta.get("params") or {}
+    n = expected_state_dim(name, params)
+    if n is not None and n != traj.state_dim:  # before building: N = 10⁸ allocates gigabytes
+        raise ValueError(f"{path}: the meta asks for {name} with {params}, a system of "
+                         f"{n} states, but the file holds states of dimension {traj.state_dim}")
+    check_analysis_memory(traj.n_paths, traj.n_times, traj.state_dim,
+                          0 if traj.dW is None else np.shape(traj.dW)[-1])
+    sys = systems.get(name, **params)
     report = check_passivity(sys, traj, kind=kind, confidence=confidence, **kwargs)
     report.details.update(file=str(path), system=name, scheme=meta.get("scheme"),
                           dt=meta.get("dt"), n_paths=traj.n_paths)

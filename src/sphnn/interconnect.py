@@ -365,6 +365,9 @@ def _assemble(layout: _Layout, coupling: Coupling, tol: float):
     Kr, Kc, Kv, Dr, Dc, Dv = [], [], [], [], [], []
 
     def add(lst, r, c, v):
+        if not np.all(np.isfinite(np.asarray(v, float))):
+            raise ValueError(f"coupling {t.kind!r} between {t.a!r} and {t.b!r}: its weights "
+                             f"must be finite numbers, got {np.asarray(v).ravel()[:4]}")
         lst[0].append(np.asarray(r, np.int64).ravel())
         lst[1].append(np.asarray(c, np.int64).ravel())
         lst[2].append(np.asarray(v, float).ravel())
@@ -382,6 +385,11 @@ def _assemble(layout: _Layout, coupling: Coupling, tol: float):
                 add(K, A, B, w)
                 add(K, B, A, -w)
             else:
+                if len(a) != len(b):
+                    raise ValueError(
+                        f"gyrator({t.a!r}, {t.b!r}): the ports have different sizes ({len(a)} "
+                        f"and {len(b)}); a gyrator pairs equal numbers of ports (give a "
+                        f"ratio matrix of shape ({len(a)}, {len(b)}) to couple unequal ones)")
                 a, b, w = _pairs(a, b, w, "gyrator")
                 add(K, a, b, w)
                 add(K, b, a, -w)
@@ -636,6 +644,199 @@ def _operator(net: _Network, which: str, x=None):
                                      tags)
 
 
+# ================================================ general stochastic coupling
+@dataclass
+class _Plan:
+    """Where every Brownian column of the parts goes in the composite (see
+    :func:`interconnect`, ``shared_noise`` and ``correlation``)."""
+
+    M: int  # composite Σ columns (after the composite's control-driver block)
+    m_ctrl: int  # composite control-driver columns (external ports with ε_C)
+    control_noise: float
+    blk: tuple  # (rows, cols, vals): part Σ column ← composite column
+    s_cols: list  # per spec: composite columns of its ε_S drivers (per copy) or None
+    c_cols: np.ndarray  # per input: composite column of its ε_C driver (internal), −1 else
+    c_eps: np.ndarray
+    part_cols: list  # per spec, per copy: composite index of each own column (None: shared)
+    correlations: list  # (spec index, C_part)
+
+    def scatter_correlation(self):
+        size = self.m_ctrl + self.M
+        C = np.eye(size)
+        for i, Cp in self.correlations:
+            Cp = np.asarray(Cp)
+            for cols in self.part_cols[i]:
+                if any(c is None for c in cols):
+                    raise ValueError("a part with its own correlation has a column in "
+                                     "shared_noise; give correlation= over the composite")
+                idx = np.asarray(cols)
+                C[np.ix_(idx, idx)] = Cp
+        return jnp.asarray(C)
+
+
+def _disturbance_plan(layout, specs, systems, ext, net, shared_noise, tol) -> _Plan:
+    ext = np.asarray(ext, dtype=np.int64)
+    ext_pos = {int(g): i for i, g in enumerate(ext)}
+    coupled = set(np.flatnonzero(_coupling_pattern(net, layout.m)).tolist())
+    eps_ext = {float(sys.control_noise) for s, sys in zip(specs, systems, strict=True)
+               if s.m and np.isin(np.arange(s.u0, s.u0 + s.count * s.m), ext).any()}
+    driven_ext = {e for e in eps_ext if e}
+    if driven_ext and len(eps_ext) > 1:
+        raise ValueError(f"external ports of parts with different control-driver strengths "
+                         f"ε_C = {sorted(eps_ext)}: the composite has one ε_C for its external "
+                         "ports (close the ports or use one ε_C)")
+    control_noise = driven_ext.pop() if driven_ext else 0.0
+    m_ctrl = len(ext) if control_noise else 0
+
+    # shared columns: (global part-Σ column) -> [(shared index, gain)]
+    claimed: dict[int, list] = {}
+    shared = list(shared_noise or [])
+    for j, entry in enumerate(shared):
+        refs = [entry] if isinstance(entry, tuple) else list(entry)
+        if not refs:
+            raise ValueError(f"shared_noise[{j}] names no noise column")
+        for ref in refs:
+            if not (isinstance(ref, tuple) and len(ref) in (2, 3) and isinstance(ref[0], str)):
+                raise ValueError(f"shared_noise[{j}]: expected (part, column[, gain]), got {ref!r}")
+            spec, copy = layout._spec_of(ref[0])
+            k, gain = int(ref[1]), float(ref[2]) if len(ref) == 3 else 1.0
+            if not 0 <= k < spec.M:
+                raise ValueError(f"shared_noise[{j}]: part {ref[0]!r} has {spec.M} noise "
+                                 f"column(s), got column {k}")
+            copies = range(spec.count) if copy is None else [copy]
+            for i in copies:
+                col = spec.w0 + i * spec.M + k
+                if col in claimed:
+                    raise ValueError(f"shared_noise: noise column {k} of {ref[0]!r} is shared "
+                                     "twice")
+                claimed[col] = [(j, gain)]
+
+    rows, cols, vals = [], [], []
+    s_cols, part_cols, correlations = [], [], []
+    c_cols = np.full(layout.m, -1, np.int64)
+    c_eps = np.zeros(layout.m)
+    M = 0
+    for si, (s, sys) in enumerate(zip(specs, systems, strict=True)):
+        eps_s, eps_c = float(sys.structure_noise), float(sys.control_noise)
+        s_here, copies_cols = [], []
+        for i in range(s.count):
+            own = []
+            if eps_s:
+                s_here.append(M)
+                own.append(m_ctrl + M)
+                M += 1
+            if eps_c and s.m:
+                for kk in range(s.m):
+                    g = s.u0 + (i * s.m if s.replicated else 0) + kk
+                    if g in ext_pos:
+                        if g in coupled:
+                            raise NotImplementedError(
+                                f"port {layout.port_label(g)} has a control driver and is both "
+                                "coupled and external; make it internal (external=...)")
+                        own.append(ext_pos[g])
+                    else:
+                        c_cols[g], c_eps[g] = M, eps_c
+                        own.append(m_ctrl + M)
+                        M += 1
+            for kk in range(s.M):
+                col = s.w0 + i * s.M + kk
+                if col in claimed:
+                    own.append(None)
+                    continue
+                rows.append(col)
+                cols.append(M)
+                vals.append(1.0)
+                own.append(m_ctrl + M)
+                M += 1
+            copies_cols.append(own)
+        s_cols.append(np.asarray(s_here, np.int64) if eps_s else None)
+        part_cols.append(copies_cols)
+        if sys.correlation is not None:
+            correlations.append((si, sys.correlation))
+    for col, targets in claimed.items():
+        for j, gain in targets:
+            rows.append(col)
+            cols.append(M + j)
+            vals.append(gain)
+    M += len(shared)
+    blk = (np.asarray(rows, np.int64), np.asarray(cols, np.int64), np.asarray(vals, float))
+    return _Plan(M, m_ctrl, control_noise, blk, s_cols, c_cols, c_eps, part_cols, correlations)
+
+
+def _coupling_pattern(net, m):
+    """Inputs touched by the coupling ``K + D`` (rows or columns with an entry)."""
+    touched = np.zeros(m, bool)
+    for M_ in (net.K, net.D):
+        if M_ is None:
+            continue
+        if M_.mode == "dense":
+            A = np.asarray(M_.values)
+            touched |= (np.abs(A).sum(0) + np.abs(A).sum(1)) > 0
+        elif M_.mode == "dia":
+            V = np.asarray(M_.values)
+            for k, d in enumerate(M_.offsets):
+                r = np.flatnonzero(V[k])
+                touched[r] = True
+                touched[np.clip(r + d, 0, m - 1)] = True
+        else:
+            touched[np.asarray(M_.rows)] = True
+            touched[np.asarray(M_.cols)] = True
+    return touched
+
+
+class _Disturbances(eqx.Module):
+    """The composite's Brownian columns as ``x ↦`` a lineax operator ``w ↦ B(x) w``:
+    the parts' ``Σᵢ`` (private or shared columns), their structure drivers
+    ``ε_S V_S,i`` and the control drivers ``ε_C Gᵢ diag(uᵢ)`` of internal ports."""
+
+    net: _Network
+    rows: Array
+    cols: Array
+    vals: Array
+    s_cols: tuple
+    c_cols: Array
+    c_eps: Array
+    M: int = eqx.field(static=True)
+    has_c: bool = eqx.field(static=True)
+
+    def __init__(self, net, plan: _Plan):
+        self.net = net
+        r, c, v = plan.blk
+        self.rows, self.cols, self.vals = (jnp.asarray(r, jnp.int32), jnp.asarray(c, jnp.int32),
+                                           jnp.asarray(v))
+        self.s_cols = tuple(None if a is None else jnp.asarray(a, jnp.int32) for a in plan.s_cols)
+        self.c_cols = jnp.asarray(np.clip(plan.c_cols, 0, None), jnp.int32)
+        self.c_eps = jnp.asarray(plan.c_eps)
+        self.M = plan.M
+        self.has_c = bool(np.any(plan.c_eps))
+
+    def mv(self, x, w):
+        net = self.net
+        out = jnp.zeros((net.n,), w.dtype)
+        if net.M:
+            wp = jax.ops.segment_sum(self.vals * w[self.cols], self.rows, num_segments=net.M)
+            out = net.noise_mv(x, wp)
+        for s, sys, sc in zip(net.specs, net.systems, self.s_cols, strict=True):
+            if sc is None:
+                continue
+            V = _vmapped(s, sys.structure_field, net._xs(s, x))
+            coef = jnp.repeat(sys.structure_noise * w[sc], s.n)
+            out = out.at[s.x0 : s.x0 + s.count * s.n].add(V * coef)
+        if self.has_c:
+            y = net.outputs(x, jax.grad(net.hamiltonian)(x))
+            u = jnp.zeros_like(y)
+            for M_ in (net.K, net.D):
+                if M_ is not None:
+                    u = u - M_(y)
+            out = out + net.inputs(x, self.c_eps * u * w[self.c_cols])
+        return out
+
+    def __call__(self, x):
+        dtype = jnp.zeros(()).dtype if x is None else jnp.result_type(x)
+        return lx.FunctionLinearOperator(lambda w: self.mv(x, w),
+                                         jax.ShapeDtypeStruct((self.M,), dtype))
+
+
 # ============================================================= interconnect
 def interconnect(
     systems: Mapping[str, PHS | Replicated] | Sequence[PHS | Replicated],
@@ -646,6 +847,8 @@ def interconnect(
     dense: bool | None = None,
     validate: bool = False,
     tol: float = 1e-10,
+    shared_noise: Sequence | None = None,
+    correlation=None,
 ) -> PHS:
     """Power-preserving interconnection of SPHS (paper Proposition ``prop:51``).
 
@@ -690,24 +893,48 @@ def interconnect(
     it; when they differ (an Itô part and a Stratonovich part) every part is
     converted to its **Itô** form with :meth:`PHS.to_ito` (the correction
     ``½(DΣ)Σ`` moves into that part's extra drift) and the composite is Itô.
-    Structure and control drivers (``ε_S``, ``ε_C``) of parts are not
-    supported and rejected.
+
+    General stochastic interconnection (arXiv 2509.06674, eq. (2.1) and
+    Theorem 3.1 for the composite):
+
+    - **drivers in parts**: a part's structure driver ``ε_S V_S,i δW^S`` (its
+      own ``V_S,i = (J_i − R_i)∇H_i``) and control drivers ``ε_C G_i
+      diag(u_i) δW^C`` (``u_i`` its *coupled* input ``−((K + D)y)_i``) become
+      state-dependent Stratonovich columns of the composite noise; the
+      composite is then Stratonovich (Itô parts with state-dependent noise are
+      converted with :meth:`PHS.to_stratonovich`), and its Itô correction
+      ``½ Σ C_kl (D B_k) B_l`` is computed as for any single system. Control
+      drivers on *external* ports stay control drivers of the composite (all
+      such parts must share one ``ε_C``; such a port cannot also be coupled).
+    - ``shared_noise``: noise ports joined to common disturbances, a list of
+      composite columns, each a list of ``(part, k)`` or ``(part, k, gain)``:
+      column ``k`` of that part's ``Σ`` is driven by the shared Brownian
+      motion (times ``gain``); ``("group", k)`` drives column ``k`` of every
+      copy of a replicated group by the same one. Columns not named stay
+      private.
+    - ``correlation``: ``C`` over the composite's Brownian columns, in the
+      order ``[control drivers of external ports, then per part (in order, per
+      copy): ε_S column, ε_C columns of its internal ports, its private Σ
+      columns; then the shared columns]`` (``sys.noise_dim`` of them). By
+      default the parts' own correlations, block-diagonally.
     """
     items = _named_items(systems)
     conventions = {s.convention for _, (s, _) in items if s.base_noise_dim}
     mixed = len(conventions) > 1
     convention = conventions.pop() if len(conventions) == 1 else "ito"
+    drivers = any(isinstance(s, PHS) and (s.structure_noise or s.control_noise)
+                  for _, (s, _) in items)
+    general = drivers or shared_noise is not None or correlation is not None
+    if drivers:  # driver columns are Stratonovich: the composite's Σ is read that way
+        mixed, convention = False, "stratonovich"
 
     specs, systems_t, parts, correlations = [], [], [], []
     n = m = M = 0
     for nm, (sys, count) in items:
         if not isinstance(sys, PHS):
             raise TypeError(f"part {nm!r} must be a PHS, got {type(sys).__name__}")
-        if sys.structure_noise or sys.control_noise:
-            raise ValueError(
-                f"part {nm!r} has structure/control drivers (ε_S={sys.structure_noise}, "
-                f"ε_C={sys.control_noise}); interconnection supports ε_S = ε_C = 0 only"
-            )
+        if drivers and sys.convention == "ito" and sys.base_noise_dim:
+            sys = sys.to_stratonovich()
         if mixed:
             sys = sys.to_ito()
         replicated = count is not None
@@ -773,8 +1000,7 @@ def interconnect(
         return _Field(net, which)
 
     has_R = net.D is not None or any(s.R is not None for s in systems_t)
-    correlation = None
-    if correlations:
+    if correlations and not general:
         if M > 4096:
             raise NotImplementedError(f"correlated noise in parts of a composite with {M} noise "
                                       "columns (dense block-diagonal C) is not supported")
@@ -786,14 +1012,32 @@ def interconnect(
                 C[a : a + len(Ci), a : a + len(Ci)] = Ci
         correlation = jnp.asarray(C)
 
+    noise_field = field_("noise", const["noise"], M > 0)
+    control_noise = 0.0
+    if general:
+        plan = _disturbance_plan(layout, specs, systems_t, ext, net, shared_noise, tol)
+        control_noise = plan.control_noise
+        if correlation is not None and correlations:
+            raise ValueError("give the correlation either in the parts or as correlation= over "
+                             "the composite's columns, not both")
+        if correlation is None and correlations:
+            correlation = plan.scatter_correlation()
+        noise_field = None
+        if plan.M:
+            dist = _Disturbances(net, plan)
+            noise_field = dist
+            if not drivers and const["noise"]:
+                noise_field = dist(None).as_matrix() if dense else dist(None)
+
     groups = {s.name: [sys.name, s.count] for s, sys in zip(specs, systems_t, strict=True)}
     return PHS(
         _Hamiltonian(net),
         field_("J", const_J),
         R=field_("R", const_R, has_R),
         G=field_("G", const["G"], net.m_ext > 0),
-        noise=field_("noise", const["noise"], M > 0),
+        noise=noise_field,
         convention=convention,
+        control_noise=control_noise,
         correlation=correlation,
         control=_Method(net, "control") if any(s.control is not None for s in systems_t)
         else None,
@@ -831,6 +1075,11 @@ def _named_items(systems):
         raw = out
     if not raw:
         raise ValueError("interconnect needs at least one system")
+    for k, v in raw:
+        part = v.component if isinstance(v, Replicated) else v
+        if not (hasattr(part, "hamiltonian") and hasattr(part, "state_dim")):
+            raise TypeError(f"interconnect: part {k!r} is a {type(part).__name__}, expected a "
+                            f"sphnn.PHS (or replicate(PHS, count))")
     return [(k, (v.component, v.count)) if isinstance(v, Replicated) else (k, (v, None))
             for k, v in raw]
 
@@ -878,6 +1127,8 @@ class DiracStructure(eqx.Module):
         E = np.atleast_2d(np.asarray(E, dtype=np.float64))
         if F.shape != E.shape:
             raise ValueError(f"F and E must have the same shape, got {F.shape} and {E.shape}")
+        if not (np.all(np.isfinite(F)) and np.all(np.isfinite(E))):
+            raise ValueError("DiracStructure: F and E must be finite numbers (found NaN/Inf)")
         self.F, self.E = F, E
         self.ports = _normalise_ports(ports, F.shape[1])
 
@@ -1062,9 +1313,15 @@ class DiracStructure(eqx.Module):
         ``(e_S, u)``; in the explicit case this yields
         ``ẋ = (J − R)∇H + G u + Σ ξ``, ``y = Gᵀ∇H``. When the equations put
         algebraic constraints on ``(∇H, u)`` or leave a flow undetermined (a
-        Lagrange multiplier), the system is implicit (a DAE) and
-        :class:`ImplicitDiracError` is raised; its ``report`` names the
-        constraints. Every port must be given one role.
+        Lagrange multiplier), the system is implicit (a DAE): when the
+        constraints act on the efforts only, ``Bᵀ∇H = 0``, and the free flows
+        span the same directions ``B``, the result is the
+        :class:`~sphnn.constrained.ConstrainedPHS`
+        ``ẋ = (J − R)∇H + G u + Σ ξ + B λ``, ``0 = Bᵀ∇H`` (``J, R, G, Σ``
+        projected off ``B``; arXiv 2509.06674, Definition 3.2), integrated by
+        the constrained schemes; otherwise (constraints on the inputs or the
+        noise, undetermined outputs) :class:`ImplicitDiracError` is raised and
+        its ``report`` names the constraints. Every port must be given one role.
         """
         storage = [storage] if isinstance(storage, str) else list(storage)
         control = [control] if isinstance(control, str) else list(control)
@@ -1111,7 +1368,8 @@ class DiracStructure(eqx.Module):
         free = free[np.linalg.norm(free, axis=1) > tol] if free.size else free
         if len(constraints) or len(free):
             report = ImplicitReport(constraints, free, labels_in, [labels_out[i] for i in keep])
-            raise ImplicitDiracError(report)
+            return _constrained_closure(report, A, B, Vt[r:].T, (nS, nR, nC, nN), hamiltonian,
+                                        convention, name, self.ports, tol)
         T = np.linalg.pinv(A, rcond=tol) @ B  # z = −T k
         T[np.abs(T) < tol * max(1.0, float(np.abs(T).max(initial=0.0)))] = 0.0  # rounding noise
         xdot = T[:nS]  # ẋ = −f_S = T_S k
@@ -1129,6 +1387,45 @@ class DiracStructure(eqx.Module):
                    G=jnp.asarray(G) if nC else None, noise=jnp.asarray(Sig) if nN else None,
                    convention=convention, name=name,
                    params=dict(ports=[list(p) for p in self.ports]))
+
+
+def _constrained_closure(report, A, B, V0, sizes, hamiltonian, convention, name, ports, tol):
+    """The implicit closure as ``ẋ = (J − R)∇H + G u + Σ ξ + B_c λ``, ``0 = B_cᵀ∇H``
+    (see :meth:`DiracStructure.to_phs`), or :class:`ImplicitDiracError` when the
+    constraints reach the inputs or the noise, or the multipliers the outputs."""
+    from .constrained import ConstrainedPHS
+
+    nS, nR, nC, nN = sizes
+    C = report.constraints
+    scale = max(1.0, float(np.abs(B).max(initial=0.0)))
+    if len(C) and np.abs(C[:, nS:]).max(initial=0.0) > tol * scale:
+        raise ImplicitDiracError(report)  # constraints on u or ξ: not an effort constraint
+    if V0.size and np.abs(V0[nS + nR :]).max(initial=0.0) > tol:
+        raise ImplicitDiracError(report)  # λ would reach the outputs y or e_N
+    Q, q = _row_basis(C[:, :nS], tol) if len(C) else (np.zeros((0, nS)), 0)
+    Nf, p = _row_basis(V0[:nS].T, tol) if V0.size else (np.zeros((0, nS)), 0)
+    if q != p or (q and np.abs(Nf.T - Q.T @ (Q @ Nf.T)).max() > 1e-7):
+        raise ImplicitDiracError(report)  # multipliers and constraints do not pair up
+    Q = Q.T  # (nS, q): orthonormal constraint directions
+    P = np.eye(nS) - Q @ Q.T
+    T = np.linalg.pinv(A, rcond=tol) @ B
+    xdot = T[:nS]
+    Nss = P @ xdot[:, :nS] @ P
+    G, Sig = P @ xdot[:, nS : nS + nC], P @ xdot[:, nS + nC :]
+    Y = -T[nS + nR : nS + nR + nC]
+    if nC and (np.abs(Y[:, :nS] @ P - G.T).max() > 1e-7 * max(1.0, np.abs(G).max())
+               or np.abs(Y[:, nS:]).max() > 1e-7):
+        raise ValueError("the closed Dirac structure is not an input-state-output PHS "
+                         "without feedthrough (y ≠ Gᵀ∇H on the constraint set)")
+    J, R = 0.5 * (Nss - Nss.T), -0.5 * (Nss + Nss.T)
+    for M_ in (J, R, G, Sig):
+        M_[np.abs(M_) < tol] = 0.0
+    return ConstrainedPHS.with_multipliers(
+        hamiltonian, jnp.asarray(J), jnp.asarray(Q),
+        R=jnp.asarray(R) if np.abs(R).max(initial=0.0) > tol else None,
+        G=jnp.asarray(G) if nC else None, noise=jnp.asarray(Sig) if nN else None,
+        convention=convention, name=name,
+        params=dict(ports=[list(p_) for p_ in ports], constraints=report.describe()))
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,26 @@
-"""Matplotlib figures of trajectories and energies (Agg backend: files, no screen)."""
+"""Matplotlib figures of paths, energies, passivity and learned models.
+
+Every function writes a PNG (Agg backend: files, no screen; tight bounding
+box) and returns its path. What a newcomer reaches for first:
+
+- :func:`phase_portrait` ``(traj, path)``: sample paths and the mean path in
+  two coordinates; ``phase_portrait(traj.part("pend1"), ...)`` is titled with
+  the part's name;
+- :func:`ledger_plot` ``(ledger, path)``: the energy ledger of
+  :func:`sphnn.energy_ledger`, each cumulative term's mean over paths
+  (stored = dissipated + supplied + injected + martingale + residual);
+- :func:`passivity_bands` ``(report, path)``: a
+  :class:`sphnn.PassivityReport`'s ``series``: the expected excess of stored
+  over supplied energy with its confidence band and the numerical allowance
+  (weak, discrete), or the per-path excess (strong);
+- :func:`learned_vs_true` ``(t, true, learned, path)``: each state component
+  of two sets of paths over time, mean ± 2 standard deviations (a learned
+  model against the truth or the data);
+- :func:`energy_vs_time`, :func:`states_vs_time`, :func:`curves_vs_time`,
+  :func:`training_curves` / :func:`loss_curves` (a :func:`sphnn.nn.fit`
+  history), :func:`sigma_comparison`, :func:`covariance_comparison`,
+  :func:`poincare_sections`, :func:`bars`.
+"""
 
 from __future__ import annotations
 
@@ -25,8 +47,102 @@ def phase_portrait(traj, path, *, n_show: int = 20, mean: bool = True, coords=(0
     ax.plot(x[0, 0, i], x[0, 0, j], "o", color="tab:red", label="start")
     ax.set_xlabel(labels[0])
     ax.set_ylabel(labels[1])
-    ax.set_title(title or f"{traj.meta.get('system', 'system')}: phase portrait")
+    ax.set_title(title or f"{_name(traj.meta)}: phase portrait")
     ax.legend(loc="best", fontsize=8)
+    return _save(fig, path)
+
+
+def _name(meta: dict) -> str:
+    """What a trajectory shows: the part of an interconnection, or the system."""
+    meta = meta or {}
+    if meta.get("part"):
+        whole = meta.get("part_of")
+        return f"{meta['part']}" + (f" (part of {whole})" if whole else "")
+    return str(meta.get("system") or "system")
+
+
+def ledger_plot(ledger, path, *, title: str | None = None, terms=None) -> Path:
+    """The energy ledger's cumulative terms (mean over paths) against time:
+    ``stored = dissipated + supplied + injected + martingale + residual``
+    (:func:`sphnn.energy_ledger`); ``terms`` selects some of them."""
+    t = np.asarray(ledger.t)
+    terms = terms or ledger.TERMS
+    styles = {"stored": dict(color="k", lw=2.0), "residual": dict(color="0.5", ls=":")}
+    fig, ax = plt.subplots(figsize=(6.6, 4.3), constrained_layout=True)
+    ax.axhline(0.0, color="0.6", lw=0.7)
+    for k in terms:
+        ax.plot(t, np.asarray(getattr(ledger, k)).mean(0), label=k, **styles.get(k, {}))
+    ax.set_xlabel("time t")
+    ax.set_ylabel("cumulative energy (mean over paths)")
+    ax.set_title(title or f"energy ledger ({ledger.method}): stored = dissipated + supplied + "
+                 "injected + martingale + residual", fontsize=9)
+    _legend(fig, ax, many=6)
+    return _save(fig, path)
+
+
+def passivity_bands(report, path, *, title: str | None = None) -> Path:
+    """A passivity report's ``series`` against time.
+
+    Weak / discrete: the expected excess ``E[ΔH − supply]`` (per step for
+    discrete) with its confidence band and the numerical allowance, the
+    region above the allowance shaded: passivity holds where the band stays
+    below it. Strong: the excess of every path (10th–90th percentile band, the
+    median and the worst path)."""
+    series = report.series or {}
+    t = np.asarray(series["t"], float)
+    fig, ax = plt.subplots(figsize=(6.6, 4.3), constrained_layout=True)
+    ax.axhline(0.0, color="0.5", lw=0.8, ls="--")
+    if "mean" in series:
+        mean, lo, hi = (np.asarray(series[k], float) for k in ("mean", "lo", "hi"))
+        allow = np.asarray(series["allowance"], float)
+        n = min(len(t), len(mean))
+        t, mean, lo, hi, allow = t[:n], mean[:n], lo[:n], hi[:n], allow[:n]
+        pct = f"{100 * report.confidence:g} %"
+        what = "E[ΔH^k − h yᵀu] per step" if report.kind == "discrete" else "E[ΔH − supply]"
+        ax.fill_between(t, lo, hi, color="tab:blue", alpha=0.25, label=f"{pct} band")
+        ax.plot(t, mean, color="tab:blue", lw=1.5, label=f"expected excess {what}")
+        ax.plot(t, allow, color="tab:red", lw=1.0, ls=":", label="numerical allowance")
+        ax.set_ylabel("energy excess (stored − supplied)")
+    else:
+        excess = np.asarray(series["excess"], float)
+        q10, q50, q90 = np.percentile(excess, [10, 50, 90], axis=0)
+        worst = excess[int(np.argmax(excess.max(axis=1)))]
+        ax.fill_between(t, q10, q90, color="tab:blue", alpha=0.25, label="10–90 % of paths")
+        ax.plot(t, q50, color="tab:blue", lw=1.5, label="median path")
+        ax.plot(t, worst, color="tab:red", lw=1.0, label="worst path")
+        ax.set_ylabel("H(X_t) − H(X_0) − supplied, per path")
+    verdict = {True: "holds", False: "fails", None: "inconclusive"}[report.holds]
+    ax.set_xlabel("time t")
+    ax.set_title(title or f"{report.kind} passivity: {verdict}")
+    ax.legend(loc="best", fontsize=8)
+    return _save(fig, path)
+
+
+def learned_vs_true(t, true, learned, path, *, labels=None, names=("true", "learned"),
+                    title: str = "learned model vs truth") -> Path:
+    """Each state component over time for two sets of paths ``(P, T, n)`` (or
+    one path ``(T, n)``): the mean and a ±2 standard deviation band over paths,
+    e.g. paths of the true system and of a learned model from the same
+    initial state."""
+    t = np.asarray(t, float)
+    a, b = (np.asarray(v, float) for v in (true, learned))
+    a, b = (v[None] if v.ndim == 2 else v for v in (a, b))
+    n = a.shape[-1]
+    labels = labels or (["q", "p"] if n == 2 else [f"x{i + 1}" for i in range(n)])
+    fig, axes = plt.subplots(n, 1, figsize=(7.0, 2.3 * n + 0.8), sharex=True,
+                             layout="constrained")
+    axes = np.atleast_1d(axes)
+    for j, ax in enumerate(axes):
+        for x, name, color, ls in ((a, names[0], "k", "-"), (b, names[1], "tab:orange", "--")):
+            m, s = x[..., j].mean(0), x[..., j].std(0)
+            ax.plot(t, m, color=color, ls=ls, lw=1.4, label=f"{name}: mean")
+            if x.shape[0] > 1:
+                ax.fill_between(t, m - 2 * s, m + 2 * s, color=color, alpha=0.15,
+                                label=f"{name}: ±2 sd ({x.shape[0]} paths)")
+        ax.set_ylabel(labels[j])
+    axes[-1].set_xlabel("time t")
+    _legend(fig, axes[0], many=0)
+    fig.suptitle(title)
     return _save(fig, path)
 
 

@@ -116,8 +116,11 @@ class PHS(eqx.Module):
         interconnection (:func:`sphnn.interconnect`); simulated trajectories
         carry it as ``meta["parts"]`` for ``traj.part(name)``.
     validate:
-        Check the structure at a probe state on construction (skipped under
-        tracing).
+        Check the structure on construction (skipped under tracing): ``True``
+        at one probe state; an integer ``k`` at ``k`` states sampled around
+        the probe on the scales 0.3, 1, 3 and 10 (a ``J(x)`` that is skew only
+        near the probe is caught); an array ``(k, n)`` at those states (e.g.
+        visited states); ``False`` not at all.
     """
 
     hamiltonian: Callable
@@ -156,7 +159,7 @@ class PHS(eqx.Module):
         name: str = "custom",
         params: dict | None = None,
         parts: tuple = (),
-        validate: bool = True,
+        validate: bool | int | Array = True,
         probe: Array | None = None,
     ):
         if convention not in ("ito", "stratonovich"):
@@ -213,8 +216,10 @@ class PHS(eqx.Module):
             _check_correlation(C)
             self.correlation = C
 
-        if validate and not _is_traced(x, self):
-            self.validate(x[None])
+        if not _is_traced(x, self):
+            states = _validation_states(validate, x, n)
+            if states is not None:
+                self.validate(states)
 
     # ----------------------------------------------------------------- sizes
     @property
@@ -283,22 +288,38 @@ class PHS(eqx.Module):
             f = f - matvec(Rx, e)
         return f
 
+    def input_value(self, t, x, u=None) -> Float[Array, " m_u"]:
+        """The input at ``(t, x)``: ``u`` itself, ``u(t, x)`` for a feedback, or
+        the default input when ``u`` is ``None``."""
+        if u is None:
+            return self.default_input(t, x)
+        return u(t, x) if callable(u) else u
+
     def declared_drift(self, t, x, u=None) -> Float[Array, " n"]:
         """The drift as written, ``(J − R)∇H + G u (+ extra drift)``, in the
-        system's own convention (no correction)."""
+        system's own convention (no correction). ``u``: an input value, a
+        feedback ``u(t, x)`` or ``None`` (the default input)."""
         f = self.structure_field(x)
         if self.input_dim:
-            u = self.default_input(t, x) if u is None else u
-            f = f + matvec(self.G_at(x), u)
+            f = f + matvec(self.G_at(x), self.input_value(t, x, u))
         if self.extra_drift is not None:
             f = f + self.extra_drift(x)
         return f
 
+    def _needs_correction(self, u) -> bool:
+        # A feedback makes the control columns ε_C G diag(u(x)) state-dependent.
+        feedback = self.control_noise and self.input_dim and (
+            callable(u) or (u is None and self.control is not None))
+        return bool(self.has_state_dependent_noise or feedback)
+
     def drift(self, t, x: Float[Array, " n"], u=None) -> Float[Array, " n"]:
         """The Itô drift ``b(x)``: declared drift plus the Itô correction
-        ``½ Σ_{k Strat} Σ_l C_kl (D B_k) B_l`` (SPEC §1, Theorem ``conv``)."""
+        ``½ Σ_{k Strat} Σ_l C_kl (D B_k) B_l`` (the conversion theorem of
+        arXiv:2509.06674). For a feedback ``u(t, x)`` (or ``None`` with a default control) the
+        correction includes ``∂u/∂x`` in the control columns; for an input value
+        it is held fixed (zero-order hold)."""
         f = self.declared_drift(t, x, u)
-        if self.has_state_dependent_noise and self.stratonovich_mask.any():
+        if self.stratonovich_mask.any() and self._needs_correction(u):
             f = f + drift_correction(self, t, x, u, self.stratonovich_mask)
         return f
 
@@ -307,7 +328,7 @@ class PHS(eqx.Module):
         correction of the Itô-read columns."""
         f = self.declared_drift(t, x, u)
         ito = ~self.stratonovich_mask
-        if self.has_state_dependent_noise and ito.any():
+        if ito.any() and self._needs_correction(u):
             f = f - drift_correction(self, t, x, u, ito)
         return f
 
@@ -319,9 +340,9 @@ class PHS(eqx.Module):
             out = out + self.structure_noise * self.structure_field(x) * dW[0]
             i = 1
         if self.control_noise and self.input_dim:
-            u = self.default_input(t, x) if u is None else u
             dWc = dW[i : i + self.input_dim]
-            out = out + self.control_noise * matvec(self.G_at(x), u * dWc)
+            out = out + self.control_noise * matvec(self.G_at(x),
+                                                    self.input_value(t, x, u) * dWc)
             i += self.input_dim
         if self.base_noise_dim:
             out = out + matvec(self.noise_at(x), dW[i:])
@@ -339,7 +360,7 @@ class PHS(eqx.Module):
         if self.structure_noise:
             cols.append(self.structure_noise * self.structure_field(x)[:, None])
         if self.control_noise and self.input_dim:
-            u = self.default_input(t, x) if u is None else u
+            u = self.input_value(t, x, u)
             cols.append(self.control_noise * as_dense(self.G_at(x)) * u[None, :])
         if self.base_noise_dim:
             cols.append(as_dense(self.noise_at(x)))
@@ -404,6 +425,29 @@ class PHS(eqx.Module):
         mask[self.noise_dim - self.base_noise_dim :] = True
         return self._shifted(-1.0, mask, "stratonovich")
 
+    def noise_free(self) -> PHS:
+        """The ODE ``ẋ = b(x)`` of the Itô drift: every Brownian column removed,
+        the Itô correction they carried kept as an extra drift (the noise-free
+        flow of an SDE, e.g. of a learned model).
+
+        Raises ``ValueError`` with control drivers (``ε_C > 0``): their
+        correction depends on the input, which an extra drift ``a(x)`` cannot
+        carry."""
+        if not self.is_stochastic:
+            return self
+        if self.control_noise and self.input_dim:
+            raise ValueError("noise_free: with control drivers (control_noise > 0) the Itô "
+                             "correction depends on u; simulate the system instead")
+        old, extra = self, self.extra_drift
+        if old.has_state_dependent_noise and old.stratonovich_mask.any():
+            def new_extra(x):
+                c = drift_correction(old, 0.0, x, None, old.stratonovich_mask)
+                return c if extra is None else extra(x) + c
+        else:
+            new_extra = extra
+        return self._replace(noise=None, structure_noise=0.0, correlation=None,
+                             convention="ito", extra_drift=new_extra)
+
     # ------------------------------------------------------------ validation
     def validate(self, xs: Float[Array, "k n"] | None = None, *, rtol: float | None = None) -> PHS:
         """Check the structure at the states ``xs`` (``(k, n)`` or ``(n,)``).
@@ -422,6 +466,9 @@ class PHS(eqx.Module):
             H = self.hamiltonian(x)
             if jnp.shape(H) != ():
                 raise ValueError(f"hamiltonian must return a scalar, got shape {jnp.shape(H)}")
+            if not jnp.issubdtype(jnp.result_type(H), jnp.floating):
+                raise ValueError(f"hamiltonian must return a real floating-point scalar (it "
+                                 f"is differentiated), got dtype {jnp.result_type(H)}")
             _finite("hamiltonian", H, x)
             _finite("grad_H", self.grad_H(x), x)
             _check_square("J", self.J_at(x), n, x)
@@ -437,6 +484,28 @@ class PHS(eqx.Module):
 
 
 # ---------------------------------------------------------------- checking
+def _validation_states(validate, x, n):
+    """The states ``PHS(validate=...)`` checks: ``None``, the probe, ``k`` samples
+    around it (fixed seed) or given states."""
+    if validate is None or validate is False:
+        return None
+    if validate is True:
+        return x[None]
+    if isinstance(validate, int | np.integer):
+        k = int(validate)
+        if k < 1:
+            raise ValueError(f"validate must be True, False, a number of states ≥ 1 or an "
+                             f"array (k, {n}) of states, got {validate}")
+        rng = np.random.default_rng(2)
+        scales = np.array([0.3, 1.0, 3.0, 10.0])[np.arange(k) % 4][:, None]
+        samples = np.asarray(x)[None] + scales * rng.standard_normal((k, n))
+        return jnp.concatenate([x[None], jnp.asarray(samples, x.dtype)])[:k]
+    states = jnp.asarray(validate, dtype=float)
+    if states.ndim != 2 or states.shape[1] != n:
+        raise ValueError(f"validate: states must have shape (k, {n}), got {states.shape}")
+    return states
+
+
 def _probe_state(n: int) -> Array:
     # A fixed, generic state: zeros would make ∇H vanish for most systems.
     return 0.3 * jnp.asarray(np.random.default_rng(0).standard_normal(n))

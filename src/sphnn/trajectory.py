@@ -10,6 +10,7 @@ import json
 import os
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 
 import equinox as eqx
@@ -87,43 +88,163 @@ class Trajectory(eqx.Module):
         return save_npz(path, arrays, {**self.meta, "format_version": FORMAT_VERSION},
                         overwrite=overwrite)
 
+    def to_csv(self, path: str | os.PathLike, *, overwrite: bool = False,
+               states: list[str] | None = None) -> Path:
+        """Write the paths as a CSV table ``trajectory, t, q, p[, u]`` (one row per
+        path and time; see :mod:`sphnn.tabular`), which ``sphnn train --data`` and
+        :func:`sphnn.nn.load_trajectories` read back."""
+        from .tabular import trajectory_to_csv
+
+        return trajectory_to_csv(self, path, overwrite=overwrite, states=states)
+
     @classmethod
     def load(cls, path: str | os.PathLike) -> Trajectory:
         """Read a file written by :meth:`save` (no pickle is ever loaded)."""
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"no trajectory file at {path}")
-        try:
-            data = np.load(path, allow_pickle=False)
-            if not isinstance(data, np.lib.npyio.NpzFile):  # a bare .npy under a .npz name
-                raise ValueError("a single array, not an .npz archive")
-            with data:
-                contents = {k: data[k] for k in data.files}
-        except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
-            raise ValueError(f"{path} is not a readable sphnn trajectory (.npz): {err}") from err
+        what = "sphnn trajectory (an .npz written by `sphnn simulate` or Trajectory.save)"
+        contents = read_npz(path, what=what)
         for key in ("t", "x", "meta"):
             if key not in contents:
-                raise ValueError(f"{path} is not a sphnn trajectory: missing array {key!r}")
-        try:
-            meta = json.loads(str(contents.pop("meta")))
-        except json.JSONDecodeError as err:
-            raise ValueError(f"{path} is not a sphnn trajectory: meta is not JSON ({err})") from err
+                raise TrajectoryFileError(f"{path} is not a {what}: missing array {key!r} "
+                                          f"(found {sorted(contents)})")
+        meta = _meta(path, contents.pop("meta"))
         balance = {
             k.removeprefix("balance__"): contents.pop(k)
             for k in list(contents)
             if k.startswith("balance__")
         }
-        return cls(
-            t=contents["t"], x=contents["x"], u=contents.get("u"), y=contents.get("y"),
-            dW=contents.get("dW"), balance=balance or None, meta=meta,
-        )
+        arrays = _checked_arrays(path, contents, balance)
+        return cls(**arrays, balance=balance or None, meta=meta)
+
+
+class TrajectoryFileError(ValueError):
+    """A file that is not a readable sphnn ``.npz`` (not a zip archive, truncated,
+    pickled or non-numeric arrays, inconsistent shapes, bad meta)."""
+
+
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")
+
+
+def read_npz(path: str | os.PathLike, *, what: str = "NumPy .npz archive") -> dict:
+    """The arrays of an ``.npz`` file, read without pickle and without trusting
+    its headers: the zip signature is checked first, every member must be a
+    ``.npy`` of a plain (non-object) dtype whose declared shape fits the bytes
+    the member holds, so a random, truncated or crafted file gives a
+    :class:`TrajectoryFileError` saying what it is not (never NumPy's
+    ``allow_pickle`` text, never a giant allocation)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except IsADirectoryError:
+        raise TrajectoryFileError(f"{path} is not a readable {what}: it is a folder") from None
+    if head not in _ZIP_MAGIC:
+        kind = "it is empty" if not head else (
+            "it holds a single array, not an .npz archive" if head.startswith(b"\x93NUM")
+            else f"it is not a zip archive (it starts with {head!r})")
+        raise TrajectoryFileError(f"{path} is not a readable {what}: {kind}")
+    out = {}
+    try:
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                name = info.filename
+                if not name.endswith(".npy"):
+                    raise TrajectoryFileError(
+                        f"{path} is not a readable {what}: member {name!r} is not a .npy "
+                        f"array")
+                with zf.open(info) as f:
+                    version = np.lib.format.read_magic(f)
+                    read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                                   else np.lib.format.read_array_header_2_0)
+                    shape, _, dtype = read_header(f)
+                    header_size = f.tell()
+                if dtype.hasobject:
+                    raise TrajectoryFileError(
+                        f"{path} is not a readable {what}: array {name[:-4]!r} holds Python "
+                        f"objects (pickle), which sphnn never writes or loads")
+                need = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+                if need != info.file_size - header_size:
+                    raise TrajectoryFileError(
+                        f"{path} is not a readable {what}: array {name[:-4]!r} is truncated or "
+                        f"corrupt (its header "
+                        f"declares {shape} {dtype}, {need} bytes; the file holds "
+                        f"{info.file_size - header_size})")
+                with zf.open(info) as f:
+                    out[name[:-4]] = np.lib.format.read_array(f, allow_pickle=False)
+    except TrajectoryFileError:
+        raise
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError, KeyError,
+            NotImplementedError, SyntaxError, TypeError, OverflowError, MemoryError,
+            zlib.error) as err:
+        raise TrajectoryFileError(f"{path} is not a readable {what}: truncated or corrupt "
+                                  f"({type(err).__name__}: {err})") from err
+    return out
+
+
+def _meta(path, raw) -> dict:
+    if raw.dtype.kind not in "US" or raw.shape != ():
+        raise TrajectoryFileError(f"{path}: meta must be one JSON string, got an array of "
+                                  f"dtype {raw.dtype} and shape {raw.shape}")
+    try:
+        meta = json.loads(str(raw))
+    except json.JSONDecodeError as err:
+        raise TrajectoryFileError(f"{path}: meta is not JSON ({err})") from err
+    if not isinstance(meta, dict):
+        raise TrajectoryFileError(f"{path}: meta must be a JSON object ({{...}}), got a JSON "
+                                  f"{type(meta).__name__}")
+    for key in ("params", "parts"):
+        if key in meta and meta[key] is not None and not isinstance(meta[key], dict):
+            raise TrajectoryFileError(f"{path}: meta[{key!r}] must be a JSON object, got "
+                                      f"{type(meta[key]).__name__}")
+    return meta
+
+
+def _checked_arrays(path, contents, balance) -> dict:
+    """``t``, ``x``, ``u``, ``y``, ``dW`` of a file: real numbers of consistent shapes,
+    finite states and strictly increasing times."""
+    arrays = {}
+    for key in ("t", "x", "u", "y", "dW"):
+        a = contents.get(key)
+        if a is None:
+            arrays[key] = None
+            continue
+        if a.dtype.kind not in "fiu" or a.dtype.kind == "b":
+            raise TrajectoryFileError(f"{path}: array {key!r} must hold real numbers, got "
+                                      f"dtype {a.dtype}")
+        arrays[key] = a if a.dtype.kind == "f" else a.astype(np.float64)
+    x, t = arrays["x"], arrays["t"]
+    if x.ndim != 3 or x.shape[1] < 1:
+        raise TrajectoryFileError(f"{path}: x must have shape (paths, times, n), got {x.shape}")
+    P, T, _ = x.shape
+    if t.shape != (T,):
+        raise TrajectoryFileError(f"{path}: t must have shape ({T},) to match x, got {t.shape}")
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise TrajectoryFileError(f"{path}: t must be finite and strictly increasing")
+    if not np.all(np.isfinite(x)):
+        p, k = np.argwhere(~np.isfinite(x))[0][:2]
+        raise TrajectoryFileError(f"{path}: x is not finite (first at path {p}, time {t[k]:g})")
+    for key, lead in (("u", (P, T)), ("y", (P, T)), ("dW", (P, T - 1))):
+        a = arrays[key]
+        if a is not None and (a.ndim != 3 or a.shape[:2] != lead):
+            raise TrajectoryFileError(f"{path}: {key} must have shape {lead + ('m',)}, got "
+                                      f"{a.shape}")
+    for k, v in balance.items():
+        if v.dtype.kind != "f" or v.shape != (P, T - 1):
+            raise TrajectoryFileError(f"{path}: balance term {k!r} must be float ({P}, {T - 1}),"
+                                      f" got {v.dtype} {v.shape}")
+    return arrays
 
 
 def save_npz(path: str | os.PathLike, arrays: dict, meta: dict, *, overwrite: bool) -> Path:
     """Write ``arrays`` and a JSON ``meta`` string to ``path`` (``.npz``, no pickle).
 
     Refuses to replace an existing file unless ``overwrite``; written to a
-    temporary file and renamed, so a crash never leaves half a file."""
+    temporary file and renamed, so a crash never leaves half a file; its mode
+    honours the umask, as ``open`` does."""
+    from .filemodes import honour_umask
+
     path = Path(path)
     if path.suffix != ".npz":
         raise ValueError(f"path must end in .npz, got {str(path)!r}")
@@ -135,6 +256,7 @@ def save_npz(path: str | os.PathLike, arrays: dict, meta: dict, *, overwrite: bo
     os.close(fd)
     try:
         np.savez(tmp, **arrays)
+        honour_umask(tmp)  # mkstemp makes 0600
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

@@ -7,10 +7,10 @@ and ``OUT/index.html`` covers every experiment in ``OUT``.
 from __future__ import annotations
 
 import importlib
-import shutil
 import time
 from pathlib import Path
 
+from ..outputs import check_output_dir, staged_dir
 from .base import Claim, Context, Result
 from .report import write_experiment, write_index
 
@@ -21,6 +21,7 @@ EXPERIMENTS: dict[str, str] = {
     "duffing": "duffing",
     "passivity": "passivity",
     "agents": "agents",
+    "control": "control",
 }
 
 
@@ -31,6 +32,15 @@ def resolve(name: str) -> list[str]:
         raise ValueError(f"unknown experiment {name!r}; expected 'all' or one of "
                          f"{list(EXPERIMENTS)}")
     return [name]
+
+
+def known_settings(name: str) -> set[str]:
+    """The names an experiment reads with ``ctx.setting(...)`` (what ``--set`` may override)."""
+    import inspect
+    import re
+
+    module = importlib.import_module(f".{EXPERIMENTS[name]}", __name__)
+    return set(re.findall(r'setting\(\s*"(\w+)"', inspect.getsource(module)))
 
 
 def reproduce(name: str, out: str | Path = "runs", *, quick: bool = True, force: bool = False,
@@ -48,21 +58,28 @@ def reproduce(name: str, out: str | Path = "runs", *, quick: bool = True, force:
             f"{', '.join(str(out / n) for n in existing)} already exist(s); "
             "pass --force to replace, or choose another --out"
         )
+    unknown = sorted(set(overrides or {}) - set().union(*(known_settings(n) for n in names)))
+    if unknown:
+        raise ValueError(f"--set: unknown setting(s) {unknown} for {', '.join(names)}; expected "
+                         f"some of {sorted(set().union(*(known_settings(n) for n in names)))}")
     profile = "quick" if quick else "full"
+    known = ("config.json", "metrics.json", "report.md", "figures")
+    for n in names:  # refuse a folder that cannot be replaced before any experiment runs
+        check_output_dir(out / n, force=force, known=known)
     for n in names:
+        # built in a temporary sibling, swapped in only on success (sphnn.outputs)
+        with staged_dir(out / n, force=force, known=known,
+                        command=f"sphnn reproduce {n}") as folder:
+            ctx = Context(name=n, out=folder, profile=profile, seed=seed,
+                          overrides=dict(overrides or {}), progress=progress)
+            module = importlib.import_module(f".{EXPERIMENTS[n]}", __name__)
+            start = time.perf_counter()
+            result = module.run(ctx)
+            result.config = {"experiment": n, "profile": profile, "seed": seed,
+                             "overrides": dict(overrides or {}), **result.config}
+            result.metrics["wall_time_s"] = round(time.perf_counter() - start, 2)
+            write_experiment(n, folder, result)
         folder = out / n
-        if folder.exists():
-            shutil.rmtree(folder)
-        folder.mkdir(parents=True)
-        ctx = Context(name=n, out=folder, profile=profile, seed=seed,
-                      overrides=dict(overrides or {}), progress=progress)
-        module = importlib.import_module(f".{EXPERIMENTS[n]}", __name__)
-        start = time.perf_counter()
-        result = module.run(ctx)
-        result.config = {"experiment": n, "profile": profile, "seed": seed,
-                         "overrides": dict(overrides or {}), **result.config}
-        result.metrics["wall_time_s"] = round(time.perf_counter() - start, 2)
-        write_experiment(n, folder, result)
         held = sum(c.holds is True for c in result.claims)
         log(f"{n}: {held}/{len(result.claims)} claims held, "
             f"{result.metrics['wall_time_s']:.0f} s → {folder / 'report.md'}")

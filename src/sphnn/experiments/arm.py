@@ -47,11 +47,11 @@ from __future__ import annotations
 import math
 import time
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .. import nn, plots
+from ..solve import solve
 from ..systems import robot_arm
 from .base import Claim, Context, Result
 
@@ -172,30 +172,23 @@ def phase_lag(t, y_true, y_pred, *, end: float, window: float, max_lag: float) -
     return float(shifts[int(np.argmin(errs))] * dt)
 
 
-def midpoint_floor(field, data, period: float, n: int = 4) -> float:
-    """``L_roll`` of the *true* vector field: one-period implicit-midpoint rollouts
+def midpoint_floor(system, data, period: float, n: int = 4) -> float:
+    """``L_roll`` of the *true* system: one-period implicit-midpoint rollouts
     at the data step from the first ``n`` trajectories against the data."""
-
-    class _True:
-        drift = staticmethod(field)
-
     steps = min(max(1, round(period / data.dt)), data.n_times - 1)
-    errs = []
-    for i in range(min(n, data.n_traj)):
-        pred = nn.rollout_midpoint(_True, data.x[i, 0], data.t[i, 0], data.dt, steps)
-        errs.append(float(jnp.mean(jnp.sum((pred - data.x[i, : steps + 1]) ** 2, -1))))
-    return float(np.mean(errs))
+    k = min(n, data.n_traj)
+    pred = midpoint_rollouts(system, data.x[:k, 0], data.dt, steps)
+    err = jnp.mean(jnp.sum((pred - data.x[:k, : steps + 1]) ** 2, -1), axis=1)
+    return float(np.mean(np.asarray(err)))
 
 
-def midpoint_rollouts(field, x0, dt: float, steps: int) -> np.ndarray:
-    """Implicit-midpoint rollouts ``(P, steps + 1, n)`` of ``field`` at step ``dt``
-    (the integrator of ``L_roll``) from each row of ``x0``."""
-
-    class _Field:
-        drift = staticmethod(field)
-
-    one = lambda x: nn.rollout_midpoint(_Field, x, 0.0, dt, steps)
-    return np.asarray(jax.jit(jax.vmap(one))(x0))
+def midpoint_rollouts(system, x0, dt: float, steps: int) -> np.ndarray:
+    """Implicit-midpoint rollouts ``(P, steps + 1, n)`` of ``system``'s
+    noise-free flow at step ``dt`` (the integrator of ``L_roll``) from each row
+    of ``x0``."""
+    sol = solve(system.noise_free(), x0, steps * dt, dt, scheme="midpoint",
+                      keep_increments=False)
+    return np.asarray(sol.x)
 
 
 def divergence(system, x0, t1, dt, key, eps=1e-6):
@@ -273,8 +266,9 @@ def run(ctx: Context) -> Result:
     mae_phase1 = mae_t(x_true, pred_phase1)
     # The integrator L_roll trains for: implicit midpoint at the data step.
     n_steps = len(t) - 1
-    mae_mid = mae_t(x_true, midpoint_rollouts(phnn["model"].drift, test.x[:, 0], dt, n_steps))
-    mae_true_mid = mae_t(x_true, midpoint_rollouts(system.drift, test.x[:, 0], dt, n_steps))
+    mae_mid = mae_t(x_true, midpoint_rollouts(phnn["model"].as_system(), test.x[:, 0], dt,
+                                                n_steps))
+    mae_true_mid = mae_t(x_true, midpoint_rollouts(system, test.x[:, 0], dt, n_steps))
     scale = float(np.abs(x_true).mean())
 
     # --- chaos check on the true system (regular at amp, chaotic at chaos_range?)
@@ -282,7 +276,7 @@ def run(ctx: Context) -> Result:
     _, div_used = divergence(system, test.x[:, 0], t_long, dt, k_chaos)
     x0_big = sampler(k_chaos, n_test, 2 * d) * (chaos_range / amp)
     _, div_big = divergence(system, x0_big, t_long, dt, k_chaos)
-    floor = midpoint_floor(system.drift, train, period)
+    floor = midpoint_floor(system, train, period)
 
     # --- training curves
     hp, hm = phnn["history"], mlp["history"]

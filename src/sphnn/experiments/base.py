@@ -39,8 +39,14 @@ class Context:
         """A profile-dependent setting that ``overrides`` may replace."""
         if name in self.overrides:
             value = self.overrides[name]
-            return type(quick)(value) if isinstance(quick, int | float) and not isinstance(
-                quick, bool) else value
+            if isinstance(quick, int | float) and not isinstance(quick, bool):
+                if not isinstance(value, int | float) or isinstance(value, bool) or (
+                        isinstance(quick, int) and value != int(value)):
+                    kind = "an integer" if isinstance(quick, int) else "a number"
+                    raise ValueError(f"--set {name} expects {kind} (default {quick!r}), "
+                                     f"got {value!r}")
+                return type(quick)(value)
+            return value
         return quick if self.quick else full
 
 

@@ -10,8 +10,10 @@ training and evaluation.
 """
 
 from .data import Batch, Dataset, generate, load_trajectories, make_batch, sample_indices, uniform
+from .defaults import default_loss
 from .evaluate import (
                        diffusion_error,
+                       drift_error,
                        energy_mse,
                        evaluate,
                        law_comparison,
@@ -25,20 +27,20 @@ from .losses import (
                        coisotropy_penalty,
                        drift_diffusion_loss,
                        gaussian_nll_loss,
-                       midpoint_step,
                        qp_loss,
                        rk4_loss,
-                       rollout_midpoint,
+                       rollout_loss,
                        ver_loss,
 )
-from .models import HNN, MODELS, PHNN, LearnedModel, MLPField, StochasticPHNN
+from .models import HNN, MODELS, PHNN, LearnedModel, MLPField, Separable, StochasticPHNN
 from .train import CheckpointError, FitResult, fit, load, save
 
 __all__ = [
     "HNN", "LOSSES", "MODELS", "PHNN", "Batch", "CheckpointError", "Dataset", "FitResult",
-    "LearnedModel", "Loss", "MLPField", "StochasticPHNN", "coisotropy_penalty",
-    "diffusion_error", "drift_diffusion_loss", "energy_mse", "evaluate", "fit",
+    "LearnedModel", "Loss", "MLPField", "Separable", "StochasticPHNN", "coisotropy_penalty",
+    "default_loss", "diffusion_error", "drift_diffusion_loss", "drift_error", "energy_mse",
+    "evaluate", "fit",
     "gaussian_nll_loss", "generate", "law_comparison", "load", "load_trajectories",
-    "mae_over_time", "make_batch", "midpoint_step", "qp_loss", "rk4_loss", "rollout",
-    "rollout_midpoint", "sample_indices", "save", "state_mse", "uniform", "ver_loss",
+    "mae_over_time", "make_batch", "qp_loss", "rk4_loss", "rollout",
+    "rollout_loss", "sample_indices", "save", "state_mse", "uniform", "ver_loss",
 ]

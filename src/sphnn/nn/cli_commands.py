@@ -14,8 +14,15 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-MODELS = ("phnn", "sphnn", "mlp", "hnn")
+from ..outputs import staged_output
+
+MODELS = ("phnn", "stochastic-phnn", "mlp", "hnn")
+STOCHASTIC_MODELS = ("stochastic-phnn",)
+DEPRECATED_MODELS = {"sphnn": "stochastic-phnn"}
 LOSSES = ("qp", "dd", "ver", "rk4", "nll")
+DISSIPATION = ("momenta", "full", "none")
+PAPER_LAM = 100.0  # λ of the paper's (uncentred) drift-diffusion loss
+NOISY_ROUGHNESS = 0.1  # increments this rough are noise, not a smooth flow sampled
 
 
 @dataclass(frozen=True)
@@ -54,20 +61,50 @@ def defaults_help() -> str:
 
 
 def _build_model(kind: str, n: int, *, width: int, depth: int, force: bool, t_scale: float,
-                 coisotropic: bool, key):
+                 coisotropic: bool, key, structure: dict | None = None):
     from . import HNN, PHNN, MLPField, StochasticPHNN
 
+    structure = dict(structure or {})
     if kind == "phnn":
-        return PHNN(n, width=width, depth=depth, force=force, t_scale=t_scale, key=key)
-    if kind == "sphnn":
+        return PHNN(n, width=width, depth=depth, force=force, t_scale=t_scale, key=key,
+                    hamiltonian=structure.get("hamiltonian"))
+    if kind == "stochastic-phnn":
         return StochasticPHNN(n, width=width, depth=depth, force=force, t_scale=t_scale,
-                              coisotropic=coisotropic, key=key)
+                              coisotropic=coisotropic, key=key, **structure)
     if kind == "mlp":
         return MLPField(n, width=width, depth=depth, time_dependent=force, t_scale=t_scale,
                         key=key)
     if kind == "hnn":
         return HNN(n, width=width, depth=depth, key=key)
     raise ValueError(f"--model must be one of {list(MODELS)}, got {kind!r}")
+
+
+def structure_options(n: int, *, dissipation: str = "momenta", separable: bool = False,
+                      kinetic: str = "quadratic", mass: float | None = None) -> dict:
+    """The known structure ``sphnn train`` imposes, as :class:`StochasticPHNN`
+    keyword arguments.
+
+    ``dissipation``: ``"momenta"`` (``R = [[0, 0], [0, R_pp]]``: friction acts
+    on the momenta, as in the PHNN of Desai et al.; needs ``x = (q, p)``),
+    ``"full"`` (any PSD ``R``) or ``"none"``; ``separable``: ``H = T(p) + V(q)``
+    with ``kinetic`` quadratic (``mass`` known, or learned) or learned."""
+    from .models import Separable
+
+    if dissipation not in DISSIPATION:
+        raise ValueError(f"--dissipation must be one of {list(DISSIPATION)}, got "
+                         f"{dissipation!r}")
+    out: dict = {}
+    if dissipation == "momenta":
+        if n % 2:
+            raise ValueError(f"--dissipation momenta needs x = (q, p) of even dimension, got "
+                             f"{n} states; use --dissipation full")
+        d = n // 2
+        out["R_mask"] = [[float(i >= d and j >= d) for j in range(n)] for i in range(n)]
+    elif dissipation == "none":
+        out["damping"] = None
+    if separable or mass is not None:
+        out["hamiltonian"] = Separable(kinetic=kinetic, mass=mass)
+    return out
 
 
 def _build_loss(kind: str, *, lam: float, alpha: float, lam_E: float, period: float,
@@ -87,51 +124,160 @@ def _build_loss(kind: str, *, lam: float, alpha: float, lam_E: float, period: fl
     raise ValueError(f"--loss must be one of {list(LOSSES)}, got {kind!r}")
 
 
+def canonical_model(model: str, log=print) -> str:
+    """The model name, with the deprecated ``sphnn`` mapped to ``stochastic-phnn``."""
+    if model in DEPRECATED_MODELS:
+        new = DEPRECATED_MODELS[model]
+        log(f"warning: --model {model} is deprecated (it is the package's name); "
+            f"use --model {new}")
+        return new
+    if model not in MODELS:
+        raise ValueError(f"--model must be one of {list(MODELS)}, got {model!r}")
+    return model
+
+
+def increment_statistics(data) -> dict:
+    """How noisy a data set is, from its one-step increments ``ΔX`` and second
+    differences ``δ²X = X_{k+1} − 2X_k + X_{k−1}``, per state component.
+
+    For a smooth flow ``δ²X = O(Δt²)``; Brownian noise gives
+    ``E[(δ²X)²] ≈ 2σ²Δt``. Returns ``roughness`` (``½E[(δ²X)²] / E[ΔX²]``: near
+    0 for smooth data, near 1 when noise dominates the increments), the noise
+    level ``sigma ≈ √(E[(δ²X)²] / 2Δt)`` and the drift's share of the raw second
+    moment, ``drift_term = E[ΔX²]/Δt − σ²`` (≈ ``f²Δt``), which the paper's
+    uncentred loss adds to ``ΣΣᵀ``."""
+    import numpy as np
+
+    x = np.asarray(data.x, float)
+    dt = data.dt
+    d1 = np.diff(x, axis=1)
+    d2 = np.diff(x, n=2, axis=1)
+    m1 = np.mean(d1**2, axis=(0, 1))
+    m2 = np.mean(d2**2, axis=(0, 1))
+    rough = 0.5 * m2 / np.maximum(m1, 1e-300)
+    sigma2 = m2 / (2 * dt)
+    drift_term = np.maximum(m1 / dt - sigma2, 0.0)
+    return {"roughness": rough.tolist(), "sigma": np.sqrt(sigma2).tolist(),
+            "drift_term": drift_term.tolist(), "sigma2": sigma2.tolist(), "dt": dt}
+
+
+def _noise_notes(data, net, *, loss: str, centred: bool, names, log) -> list[str]:
+    """Say what a model does with noisy data: a deterministic one ignores the
+    noise; the uncentred loss biases ΣΣᵀ by ffᵀΔt (warn with the numbers)."""
+    from .defaults import DRIFT_BIAS_WARNING
+
+    stats = increment_statistics(data)
+    noisy = [j for j, r in enumerate(stats["roughness"]) if r > NOISY_ROUGHNESS]
+    notes = []
+    if noisy and not getattr(net, "is_stochastic", False):
+        what = ", ".join(f"{names[j]}: σ ≈ {stats['sigma'][j]:.3g} "
+                         f"({100 * stats['roughness'][j]:.0f} % of the increments' variance)"
+                         for j in noisy)
+        notes.append(f"note: the data look noisy ({what}); {type(net).__name__} is "
+                     f"deterministic: it fits the mean flow and ignores the noise. Use "
+                     f"--model stochastic-phnn to learn the noise Σ as well")
+    if getattr(net, "is_stochastic", False) and loss == "dd" and not centred:
+        biased = [j for j in range(len(names))
+                  if stats["drift_term"][j] > DRIFT_BIAS_WARNING * stats["sigma2"][j]]
+        if biased:
+            each = "; ".join(
+                f"{names[j]}: ffᵀΔt ≈ {stats['drift_term'][j]:.3g} against ΣΣᵀ ≈ "
+                f"{stats['sigma2'][j]:.3g}, so σ_{names[j]} ≈ "
+                f"{math.sqrt(stats['sigma2'][j] + stats['drift_term'][j]):.3g} instead of "
+                f"≈ {math.sqrt(stats['sigma2'][j]):.3g}" for j in biased)
+            notes.append(f"warning: the uncentred drift-diffusion loss (the paper's) fits "
+                         f"ΔXΔXᵀ/Δt = ΣΣᵀ + ffᵀΔt, and on these data the drift term is not "
+                         f"small ({each}); --centred removes this bias")
+    for line in notes:
+        log(line)
+    return notes
+
+
+def _state_names(n: int, meta: dict) -> list[str]:
+    cols = (meta.get("columns") or {}).get("state")
+    if cols and len(cols) == n:
+        return list(cols)
+    if n == 2:
+        return ["q", "p"]
+    if n % 2 == 0:
+        d = n // 2
+        return [f"q{i + 1}" for i in range(d)] + [f"p{i + 1}" for i in range(d)]
+    return [f"x{i + 1}" for i in range(n)]
+
+
+def eval_key(seed: int):
+    """The key ``train`` evaluates with (``evaluate`` uses the same: same numbers)."""
+    import jax
+
+    return jax.random.split(jax.random.key(seed), 4)[3]
+
+
+# Built in a temporary sibling of OUT and swapped in on success (sphnn.outputs).
+@staged_output(out="out", force="overwrite", inputs=("data_file",), command="sphnn train",
+               known=("config.json", "model.eqx", "history.json", "train.npz", "test.npz",
+                      "metrics.json"))
 def train(
     *,
     out: Path,
     system: str | None = None,
     settings: dict | None = None,
     data_file: Path | None = None,
+    columns: dict | None = None,
     model: str = "phnn",
-    loss: str = "qp",
+    loss: str | None = None,
     steps: int = 2000,
     seed: int = 0,
     n_traj: int | None = None,
     n_test: int | None = None,
     t1: float | None = None,
     dt: float | None = None,
-    batch_size: int = 256,
-    lr: float = 3e-3,
+    batch_size: int | None = None,
+    lr: float | None = None,
     width: int = 64,
     depth: int = 2,
-    lam: float = 100.0,
+    lam: float | None = None,
     alpha: float = 1e-5,
     lam_E: float = 1.0,
-    centred: bool = False,
+    centred: bool | None = None,
     coisotropic: bool = False,
+    dissipation: str = "momenta",
+    separable: bool = False,
+    kinetic: str = "quadratic",
+    mass: float | None = None,
     force: bool | None = None,
     x64: bool = False,
     overwrite: bool = False,
     progress: bool | None = None,
     log=print,
 ) -> dict:
-    """Generate (``system``) or load (``data_file``) data, train, evaluate, and
-    write the output folder. Returns the test metrics."""
-    import jax
+    """Generate (``system``) or load (``data_file``, read with the CSV
+    ``columns`` options of :func:`sphnn.nn.load_trajectories`) data, train,
+    evaluate, and write the output folder. Returns the test metrics.
 
+    Unset options take the defaults of :mod:`sphnn.nn.defaults`: for a
+    stochastic model the centred drift–diffusion loss (``λ = 1``) on batches of
+    4096; for a deterministic one ``qp`` on batches of 256."""
     from .. import enable_x64
     from .. import systems as registry
+    from . import defaults
     from .data import generate, load_trajectories, uniform
     from .evaluate import evaluate
     from .train import _write_json, fit
 
     if (system is None) == (data_file is None):
         raise ValueError("give exactly one of --system NAME or --data FILE")
-    if model not in MODELS:
-        raise ValueError(f"--model must be one of {list(MODELS)}, got {model!r}")
+    model = canonical_model(model, log)
+    stochastic = model in STOCHASTIC_MODELS
+    if loss is None:
+        loss = defaults.STOCHASTIC_LOSS if stochastic else defaults.DETERMINISTIC_LOSS
     if loss not in LOSSES:
         raise ValueError(f"--loss must be one of {list(LOSSES)}, got {loss!r}")
+    centred = defaults.STOCHASTIC_CENTRED if centred is None else bool(centred)
+    if lam is None:
+        lam = defaults.STOCHASTIC_LAM if centred else PAPER_LAM
+    if batch_size is None:
+        batch_size = defaults.STOCHASTIC_BATCH if stochastic else defaults.BATCH
+    lr = defaults.LR if lr is None else lr
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         if not overwrite:
@@ -139,8 +285,10 @@ def train(
         shutil.rmtree(out)
     if x64:  # never switch it off: the caller's process may rely on float64
         enable_x64(True)
+    import jax
+
     key = jax.random.key(seed)
-    k_data, k_test, k_model, k_eval = jax.random.split(key, 4)
+    k_data, k_test, k_model, _ = jax.random.split(key, 4)
     params = dict(settings or {})
     sys = None
     if system is not None:
@@ -160,7 +308,7 @@ def train(
         if force is None:
             force = sys.control is not None
     else:
-        data = load_trajectories(data_file)
+        data = load_trajectories(data_file, **(columns or {}))
         if data.n_traj < 3:
             raise ValueError(f"{data_file}: need at least 3 trajectories to split into "
                              f"train/validation/test, got {data.n_traj}")
@@ -168,29 +316,46 @@ def train(
         period = 2 * math.pi
         force = bool(force)
         log(f"data: {data_file}: {data.n_traj} trajectories × {data.n_times} times × "
-            f"{data.state_dim} states; split {train_set.n_traj}/{val_set.n_traj}/{test.n_traj}")
+            f"{data.state_dim} states {_state_names(data.state_dim, data.meta)}; split "
+            f"{train_set.n_traj}/{val_set.n_traj}/{test.n_traj}; derivatives "
+            f"{data.meta.get('derivatives')}")
+        if data.u is not None:
+            log(f"warning: the input columns {data.meta['columns']['input']} were read, but the "
+                f"models learn a force F(t) (--force), not a response to measured inputs: "
+                f"training ignores them")
+    structure = (structure_options(data.state_dim, dissipation=dissipation,
+                                   separable=separable, kinetic=kinetic, mass=mass)
+                 if model == "stochastic-phnn" else
+                 {"hamiltonian": structure_options(data.state_dim, dissipation="full",
+                                                   separable=separable, kinetic=kinetic,
+                                                   mass=mass).get("hamiltonian")})
     net = _build_model(model, data.state_dim, width=width, depth=depth, force=force,
-                       t_scale=max(data.horizon, 1e-12), coisotropic=coisotropic, key=k_model)
+                       t_scale=max(data.horizon, 1e-12), coisotropic=coisotropic, key=k_model,
+                       structure=structure)
     objective = _build_loss(loss, lam=lam, alpha=alpha, lam_E=lam_E, period=period,
                             centred=centred)
+    notes = _noise_notes(train_set, net, loss=loss, centred=centred,
+                         names=_state_names(data.state_dim, data.meta), log=log)
     run = {
         "command": "train", "system": system, "params": params,
         "data_file": None if data_file is None else str(data_file),
+        "columns": columns or {},
         "model": model, "loss": loss, "loss_name": objective.name, "steps": steps,
         "seed": seed, "batch_size": batch_size, "lr": lr, "width": width, "depth": depth,
-        "force": force, "coisotropic": coisotropic, "x64": x64,
+        "lam": lam, "centred": centred, "dissipation": dissipation, "separable": separable,
+        "force": force, "coisotropic": coisotropic, "x64": x64, "notes": notes,
         "data": {"n_train": train_set.n_traj, "n_val": val_set.n_traj, "n_test": test.n_traj,
                  "t1": data.t0 + data.horizon, "dt": data.dt, "meta": data.meta},
     }
     log(f"model: {type(net).__name__} ({net.n_params()} parameters), loss: {objective.name}, "
-        f"{steps} steps")
+        f"{steps} steps, batch {batch_size}, lr {lr:g}")
     result = fit(net, train_set, objective, val_data=val_set, steps=steps,
                  batch_size=batch_size, lr=lr, eval_every=max(1, min(250, steps // 10)),
                  seed=seed, progress=progress, checkpoint_dir=out, config=run)
     log(result.message + f" in {result.train_time:.1f} s")
     train_set.save(out / "train.npz", overwrite=True)
     test.save(out / "test.npz", overwrite=True)
-    metrics = evaluate(result.model, test, sys, key=k_eval)
+    metrics = evaluate(result.model, test, sys, key=eval_key(seed))
     metrics["train_time_s"] = result.train_time
     metrics["best_val_loss"] = result.best_val_loss
     metrics["stopped"] = result.stopped
@@ -199,10 +364,19 @@ def train(
     return metrics
 
 
-def evaluate_dir(directory: Path, *, log=print) -> dict:
-    """Re-evaluate the model of a ``sphnn train`` folder on its ``test.npz``."""
-    import jax
+def evaluate_dir(directory: Path, *, data_file: Path | None = None, columns: dict | None = None,
+                 seed: int | None = None, reference: str | None = None,
+                 settings: dict | None = None, out_file: Path | None = None,
+                 overwrite: bool = False, log=print) -> dict:
+    """Evaluate the model of a ``sphnn train`` folder.
 
+    By default on its ``test.npz`` with the run's seed and reference system:
+    the numbers ``train`` printed, exactly (and ``metrics.json`` is rewritten
+    with them). ``data_file``: your own trajectories instead (all of them);
+    ``seed``: another key for the stochastic rollouts; ``reference`` (a name from
+    ``sphnn systems``, with ``settings``): the true system to compare against
+    (σ, drift, energy). Results for other data, seed or reference are written
+    only to ``out_file`` (a ``.json``), never over the run's ``metrics.json``."""
     from .. import enable_x64
     from .. import systems as registry
     from .data import load_trajectories
@@ -217,23 +391,46 @@ def evaluate_dir(directory: Path, *, log=print) -> dict:
         cfg = json.loads(cfg_path.read_text())
     except json.JSONDecodeError as err:
         raise CheckpointError(f"{cfg_path} is not valid JSON (corrupt?): {err}") from err
+    if out_file is not None:
+        out_file = Path(out_file)
+        if out_file.suffix != ".json":
+            raise ValueError(f"--out must name a .json file, got {str(out_file)!r}")
+        if out_file.exists() and not overwrite:
+            raise FileExistsError(f"{out_file} exists; pass --force to replace it")
     if cfg.get("dtype") == "float64":
         enable_x64(True)
     model = load(directory)
-    test_path = directory / "test.npz"
-    if not test_path.exists():
-        raise FileNotFoundError(f"{directory}: no test.npz to evaluate on")
-    test = load_trajectories(test_path)
     run = cfg.get("run", {})
-    sys = registry.get(run["system"], **run.get("params", {})) if run.get("system") else None
-    metrics = evaluate(model, test, sys, key=jax.random.key(run.get("seed", 0)))
+    if data_file is None:
+        test_path = directory / "test.npz"
+        if not test_path.exists():
+            raise FileNotFoundError(f"{directory}: no test.npz to evaluate on")
+        test = load_trajectories(test_path)
+    else:
+        test = load_trajectories(data_file, **(columns or {}))
+        log(f"data: {data_file}: {test.n_traj} trajectories × {test.n_times} times")
+    if test.state_dim != model.state_dim:
+        raise ValueError(f"the model has {model.state_dim} states but the data "
+                         f"{test.state_dim}")
+    if reference is not None:
+        sys = registry.get(reference, **(settings or {}))
+    elif settings:
+        raise ValueError("--set needs --reference SYSTEM (the true system it parametrises)")
+    else:
+        sys = registry.get(run["system"], **run.get("params", {})) if run.get("system") else None
+    own_seed = run.get("seed", 0)
+    seed = own_seed if seed is None else seed
+    metrics = evaluate(model, test, sys, key=eval_key(seed))
+    same_run = data_file is None and seed == own_seed and reference is None
     old = directory / "metrics.json"
-    if old.exists():
+    if same_run and old.exists():
         previous = json.loads(old.read_text())
         for k in ("train_time_s", "best_val_loss", "stopped", "n_params"):
             if k in previous:
                 metrics[k] = previous[k]
-    _write_json(old, metrics)
+        _write_json(old, metrics)
+    if out_file is not None:
+        _write_json(out_file, metrics)
     return metrics
 
 
@@ -255,8 +452,13 @@ def metrics_rows(metrics: dict) -> list[tuple[str, str]]:
                                                    zip(s["std_learned"], s["std_true"],
                                                        strict=True))))
         rows.append(("ΣΣᵀ relative error", f"{s['rel_error']:.3g}"))
+    if "drift" in metrics:
+        rows.append(("drift relative RMS error", f"{metrics['drift']['rel_error']:.3g}"))
     if "law" in metrics:
-        rows.append(("law: mean / var rel. error",
-                     f"{metrics['law']['mean_rel_error']:.3g} / "
-                     f"{metrics['law']['var_rel_error']:.3g}"))
+        law = metrics["law"]
+        if law.get("mean_rel_error") is not None:
+            rows.append((f"law per initial state vs {law.get('truth')}: mean / var rel. error",
+                         f"{law['mean_rel_error']:.3g} / {law['var_rel_error']:.3g}"))
+        if "calibration" in law:
+            rows.append(("data in the model's 95 % band", f"{100 * law['coverage']:.1f} %"))
     return rows

@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -26,6 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
+from ..simulate import simulate
+from ..solve import solve, solve_adaptive
 from ..trajectory import save_npz
 
 FORMAT = "sphnn.nn dataset"
@@ -41,8 +44,9 @@ class Dataset(eqx.Module):
     x: ``(N, T, n)`` observed states.
     dx: ``(N, T, n)`` time derivatives (exact or finite differences), or ``None``.
     energy: ``(N, T)`` true energy ``H(x)`` of the noise-free states, or ``None``.
+    u: ``(N, T, m)`` measured inputs (a CSV's input columns), or ``None``.
     meta: JSON-serialisable description (system, parameters, sampler, how
-        derivatives were obtained, measurement noise, seed).
+        derivatives were obtained, measurement noise, seed, source file).
     """
 
     t: Float[Array, "N T"]
@@ -50,11 +54,32 @@ class Dataset(eqx.Module):
     dx: Float[Array, "N T n"] | None = None
     energy: Float[Array, "N T"] | None = None
     meta: dict = eqx.field(default_factory=dict)
+    u: Float[Array, "N T m"] | None = None
 
     def __check_init__(self):
         _check_arrays(np.asarray(self.t), np.asarray(self.x),
                       None if self.dx is None else np.asarray(self.dx),
-                      None if self.energy is None else np.asarray(self.energy), "Dataset")
+                      None if self.energy is None else np.asarray(self.energy), "Dataset",
+                      u=None if self.u is None else np.asarray(self.u))
+
+    def __repr__(self) -> str:
+        """One line: sizes, time window, where derivatives came from (never the
+        trajectory ids, which a large CSV has thousands of)."""
+        t = np.asarray(self.t)
+        parts = [f"{self.n_traj} trajectories × {self.n_times} times × {self.state_dim} states",
+                 f"t ∈ [{t[:, 0].min():g}, {t[:, -1].max():g}]", f"dt = {self.dt:g}"]
+        if self.dx is not None:
+            parts.append(f"dx: {self.meta.get('derivatives', 'given')}")
+        if self.energy is not None:
+            parts.append("energy")
+        if self.u is not None:
+            parts.append(f"{self.u.shape[-1]} input(s)")
+        what = self.meta.get("source") or self.meta.get("system")
+        if what:
+            parts.append(f"from {what}")
+        return f"Dataset({', '.join(parts)})"
+
+    __str__ = __repr__
 
     # -------------------------------------------------------------- sizes
     @property
@@ -93,7 +118,7 @@ class Dataset(eqx.Module):
         idx = np.asarray(idx) if not isinstance(idx, slice) else idx
         take = lambda a: None if a is None else a[idx]
         return Dataset(self.t[idx], self.x[idx], take(self.dx), take(self.energy),
-                       meta=self.meta)
+                       meta=self.meta, u=take(self.u))
 
     def split(self, fractions=(0.8, 0.1, 0.1), *, seed: int = 0) -> tuple[Dataset, ...]:
         """Random split *by trajectory* into parts of the given fractions
@@ -126,6 +151,8 @@ class Dataset(eqx.Module):
             arrays["dx"] = np.asarray(self.dx)
         if self.energy is not None:
             arrays["energy"] = np.asarray(self.energy)
+        if self.u is not None:
+            arrays["u"] = np.asarray(self.u)
         meta = {**self.meta, "format": FORMAT, "format_version": FORMAT_VERSION}
         return save_npz(path, arrays, meta, overwrite=overwrite)
 
@@ -222,8 +249,6 @@ def generate(
         "key": np.asarray(jax.random.key_data(key)).tolist(),
     }
     if system.is_stochastic:
-        from ..simulate import simulate
-
         substeps = 10 if substeps is None else int(substeps)
         traj = simulate(system, X0, t1, dt / substeps, key=k_path, scheme=scheme,
                         save_every=substeps, t0=t0, keep_increments=False, progress=False)
@@ -234,15 +259,16 @@ def generate(
     else:
         if integrator == "rk4":
             substeps = 16 if substeps is None else int(substeps)
-            xs, dxs, energy = _deterministic(system, X0, ts, substeps)
+            xs = solve(system, X0, t1, dt / substeps, scheme="rk4", save_every=substeps,
+                       t0=t0).x
             info.update(solver="rk4", substeps=substeps)
         elif integrator == "diffrax":
             tol = rtol if rtol is not None else (1e-10 if X0.dtype == jnp.float64 else 1e-6)
-            xs = _integrate(system, X0, ts, tol)
-            dxs, energy = _fields(system, ts, xs)
+            xs = solve_adaptive(system, X0, ts, rtol=tol, atol=tol)
             info.update(solver="diffrax.Tsit5", rtol=tol)
         else:
             raise ValueError(f"integrator must be 'rk4' or 'diffrax', got {integrator!r}")
+        dxs, energy = _fields(system, ts, xs)
         info.update(derivatives="exact")
     if measurement_noise:
         xs = xs + measurement_noise * jax.random.normal(k_meas, xs.shape, xs.dtype)
@@ -260,51 +286,10 @@ def _fields(system, ts, xs):
     return dxs, jax.vmap(jax.vmap(system.hamiltonian))(xs)
 
 
-@eqx.filter_jit
-def _deterministic(system, X0, ts, substeps):
-    xs = integrate_grid(system.drift, X0, ts, substeps)
-    return (xs, *_fields(system, ts, xs))
-
-
 @jax.jit
 def _forward_differences(ts, xs):
     d = jnp.diff(xs, axis=1) / jnp.diff(ts)[None, :, None]
     return jnp.concatenate([d, d[:, -1:]], axis=1)
-
-
-@eqx.filter_jit
-def integrate_grid(field: Callable, X0: Float[Array, "P n"], ts: Float[Array, " T"],
-                   substeps: int = 16) -> Float[Array, "P T n"]:
-    """Integrate ``ẋ = field(t, x)`` from each row of ``X0`` on the uniform
-    grid ``ts`` with ``substeps`` classical RK4 steps per interval."""
-    from .losses import rk4_step
-
-    dt = ts[1] - ts[0]
-    h = dt / substeps
-    step = jax.vmap(lambda t, x: rk4_step(field, t, x, h), in_axes=(None, 0))
-
-    def interval(x, t0):
-        x, _ = jax.lax.scan(lambda y, j: (step(t0 + j * h, y), None), x, jnp.arange(substeps))
-        return x, x
-
-    _, xs = jax.lax.scan(interval, X0, ts[:-1])
-    return jnp.concatenate([X0[:, None], xs.swapaxes(0, 1)], axis=1)
-
-
-@eqx.filter_jit
-def _integrate(system, X0, ts, tol):
-    import diffrax
-
-    term = diffrax.ODETerm(lambda t, x, args: system.drift(t, x))
-    ctrl = diffrax.PIDController(rtol=tol, atol=tol)
-
-    def one(x0):
-        sol = diffrax.diffeqsolve(term, diffrax.Tsit5(), ts[0], ts[-1], (ts[1] - ts[0]) / 4, x0,
-                                  saveat=diffrax.SaveAt(ts=ts), stepsize_controller=ctrl,
-                                  max_steps=None)
-        return sol.ys
-
-    return jax.vmap(one)(X0)
 
 
 # ------------------------------------------------------------------ batches
@@ -361,52 +346,115 @@ def make_batch(data: Dataset, i, k, window: int = 0, n_windows: int = 0,
 
 
 # ----------------------------------------------------------------- loading
+TIME_NAMES = ("t", "time")
+TRAJECTORY_NAMES = ("trajectory", "traj", "path", "run", "id", "trajectory_id", "run_id")
+ENERGY_NAMES = ("H", "energy")
+_STATE = re.compile(r"^(q|p|x)(?:_?(\d+))?$")
+_INPUT = re.compile(r"^u(?:_?(\d+))?$")
+_DERIVATIVE_FORMS = ("d{s}", "d{s}dt", "d{s}/dt", "{s}_dot", "{s}dot", "d_{s}")
+
+CSV_COLUMNS = (
+    ("time", "t or time (or --time-column NAME)"),
+    ("trajectory", "optional id: trajectory, traj, path, run or id (or --trajectory-column); "
+                   "without one the file is a single trajectory"),
+    ("states", "q, p (one degree of freedom); q1..qd, p1..pd; or x1..xn (or --state-columns "
+               "a,b,...); the q's come before the p's, as the models expect x = (q, p)"),
+    ("inputs", "optional u or u1..um (or --input-columns)"),
+    ("derivatives", "optional, one per state: dq, dqdt, dq/dt or q_dot (estimated by "
+                    "second-order central differences when absent)"),
+    ("energy", "optional H or energy"),
+)
+"""The CSV layout :func:`load_trajectories` reads: (role, columns) pairs."""
+
+CSV_LAYOUT = (
+    "One row per sample, a header of named columns: "
+    + "; ".join(f"{role}: {text}" for role, text in CSV_COLUMNS)
+    + ". Any other column is refused by name (list it in --ignore-columns to skip it). All "
+    "trajectories need the same number of rows, strictly increasing time and no NaN/Inf.")
+"""The CSV layout in one paragraph (shown by ``sphnn train --help``)."""
+
+
 def load_trajectories(
     path: str | os.PathLike,
     *,
-    time_column: str = "t",
+    time_column: str | None = None,
     trajectory_column: str | None = None,
     state_columns: list[str] | None = None,
+    input_columns: list[str] | None = None,
     derivative_columns: list[str] | None = None,
     energy_column: str | None = None,
+    ignore_columns: list[str] | None = None,
+    log=None,
 ) -> Dataset:
     """Load users' trajectories from ``.npz`` or CSV.
 
     ``.npz``: arrays ``t`` (``(T,)`` or ``(N, T)``) and ``x`` (``(N, T, n)`` or
-    ``(T, n)``), optional ``dx`` (same shape as ``x``) and ``energy``
-    (``(N, T)``); a :class:`sphnn.Trajectory` file is accepted as it is.
+    ``(T, n)``), optional ``dx`` (same shape as ``x``), ``energy``
+    (``(N, T)``) and inputs ``u`` (``(N, T, m)``); a :class:`sphnn.Trajectory`
+    file (``sphnn simulate --out``) is accepted as it is.
 
-    CSV: a header of named columns; ``time_column`` (default ``t``), an
-    optional trajectory id column (``trajectory_column``, auto-detected as
-    ``trajectory``, ``traj`` or ``path``), the state columns (default: every
-    other column except derivatives and energy), derivatives (default: the
-    columns ``d<state>`` when all exist) and the energy (``H`` or ``energy``).
+    CSV (the layout :data:`CSV_LAYOUT` describes; what
+    :meth:`sphnn.Trajectory.to_csv` writes): a time column (``t`` or
+    ``time``), an optional trajectory id (``trajectory``, ``traj``, ``path``,
+    ``run`` or ``id``), the states (``q, p``; ``q1..qd, p1..pd``; ``x1..xn``),
+    optional inputs (``u``, ``u1..um``), derivatives (``dq``, ``dqdt``,
+    ``dq/dt``, ``q_dot`` for every state) and energy (``H`` or ``energy``).
+    The ``*_column(s)`` arguments name them explicitly; a column that is
+    neither recognised nor named raises a ``ValueError`` naming it (list it in
+    ``ignore_columns`` to skip it).
 
     Raises a ``ValueError`` naming the place of the problem for NaN/Inf values,
     trajectories of different lengths (ragged), non-increasing time, and
     missing or malformed columns. When no derivatives are given they are
-    computed by forward finite differences.
+    estimated by second-order central differences (``numpy.gradient``,
+    one-sided second order at the ends; forward differences for two times),
+    recorded in ``meta["derivatives"]`` and passed to ``log`` when given.
     """
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no data file at {path}")
     if path.suffix == ".npz":
-        t, x, dx, energy, meta = _read_npz(path)
+        t, x, dx, energy, u, meta = _read_npz(path)
     elif path.suffix in (".csv", ".txt"):
-        t, x, dx, energy, meta = _read_csv(path, time_column, trajectory_column, state_columns,
-                                           derivative_columns, energy_column)
+        t, x, dx, energy, u, meta = _read_csv(path, time_column, trajectory_column,
+                                              state_columns, input_columns, derivative_columns,
+                                              energy_column, ignore_columns or [])
     else:
         raise ValueError(f"{path}: expected a .npz or .csv file, got {path.suffix!r}")
-    _check_arrays(t, x, dx, energy, str(path))
+    _check_arrays(t, x, dx, energy, str(path), u=u)
     meta = {**meta, "source": str(path)}
     if dx is None:
-        d = np.diff(x, axis=1) / np.diff(t, axis=1)[..., None]
-        dx = np.concatenate([d, d[:, -1:]], axis=1)
-        meta.setdefault("derivatives", "forward finite differences")
+        dx, how = estimate_derivatives(t, x)
+        meta["derivatives"] = how
     else:
         meta.setdefault("derivatives", "given")
+    if log is not None:
+        log(f"derivatives: {meta['derivatives']}")
     return Dataset(jnp.asarray(t, float), jnp.asarray(x, float), jnp.asarray(dx, float),
-                   None if energy is None else jnp.asarray(energy, float), meta=meta)
+                   None if energy is None else jnp.asarray(energy, float), meta=meta,
+                   u=None if u is None else jnp.asarray(u, float))
+
+
+def estimate_derivatives(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, str]:
+    """Time derivatives of sampled states ``x (N, T, n)`` at the times ``t (N, T)``.
+
+    Second-order central differences (``numpy.gradient``: exact for
+    quadratics, on non-uniform grids too; one-sided second order at the two
+    ends), error ``O(Δt²)`` against ``O(Δt)`` for forward differences; with
+    only two times, forward differences. Returns the estimate and a
+    description of the method used.
+
+    For paths of an SDE neither is an estimate of the drift at ``x_k`` (the
+    central difference also sees the noise that led to ``x_k``): the
+    drift–diffusion and likelihood losses read the increments ``x_{k+1} − x_k``
+    and ignore these derivatives."""
+    t = np.asarray(t, float)
+    x = np.asarray(x, float)
+    if x.shape[1] < 3:
+        d = np.diff(x, axis=1) / np.diff(t, axis=1)[..., None]
+        return np.concatenate([d, d[:, -1:]], axis=1), "estimated: forward finite differences"
+    dx = np.stack([np.gradient(x[i], t[i], axis=0, edge_order=2) for i in range(x.shape[0])])
+    return dx, "estimated: second-order central differences"
 
 
 def _read_npz(path):
@@ -420,11 +468,12 @@ def _read_npz(path):
                 f"arrays t (N, T) and x (N, T, n) of equal lengths: resample or trim them"
             ) from err
         raise ValueError(f"{path} is not a readable .npz file: {err}") from err
-    except (zipfile.BadZipFile, OSError, EOFError) as err:
+    except (zipfile.BadZipFile, OSError, EOFError, AttributeError) as err:
         raise ValueError(f"{path} is not a readable .npz file: {err}") from err
     for key in ("t", "x"):
         if key not in contents:
-            raise ValueError(f"{path}: missing array {key!r} (found {sorted(contents)})")
+            raise ValueError(f"{path}: missing array {key!r} (found {sorted(contents)}); "
+                             f"expected t (T,) or (N, T) and x (N, T, n)")
     meta = {}
     if "meta" in contents:
         try:
@@ -444,14 +493,34 @@ def _read_npz(path):
                 f"{path}: ragged lengths: t has {t.shape[0]} times but x has {x.shape[1]}"
             )
         t = np.broadcast_to(t, x.shape[:2]).copy()
-    dx = contents.get("dx")
-    energy = contents.get("energy")
-    return (t, x, None if dx is None else np.asarray(dx, float),
-            None if energy is None else np.asarray(energy, float), meta)
+    arr = lambda k: None if contents.get(k) is None else np.asarray(contents[k], float)
+    u = arr("u")
+    if u is not None and u.ndim == 2 and x.shape[0] == 1:
+        u = u[None]
+    return t, x, arr("dx"), arr("energy"), u, meta
 
 
-def _read_csv(path, time_column, trajectory_column, state_columns, derivative_columns,
-              energy_column):
+def _order_states(names: list[str]) -> list[str]:
+    """Recognised state names in the order of ``x = (q, p)``: the q's, the p's
+    (each by index), then the x's."""
+    def key(c):
+        m = _STATE.match(c)
+        return ("qpx".index(m.group(1)), int(m.group(2) or 0))
+
+    return sorted(names, key=key)
+
+
+def _derivative_names(header, states):
+    """The derivative column of each state under one naming (``dq`` …), or ``None``."""
+    for form in _DERIVATIVE_FORMS:
+        names = [form.format(s=s) for s in states]
+        if all(n in header for n in names):
+            return names
+    return None
+
+
+def _read_csv(path, time_column, trajectory_column, state_columns, input_columns,
+              derivative_columns, energy_column, ignore_columns):
     with open(path, newline="") as f:
         reader = csv.reader(f)
         try:
@@ -459,49 +528,90 @@ def _read_csv(path, time_column, trajectory_column, state_columns, derivative_co
         except StopIteration:
             raise ValueError(f"{path}: empty CSV file") from None
         rows = [r for r in reader if r and any(c.strip() for c in r)]
+    if not rows:
+        raise ValueError(f"{path}: the CSV has a header but no rows")
     if len(set(header)) != len(header):
-        raise ValueError(f"{path}: duplicate column names in header {header}")
-    if time_column not in header:
-        raise ValueError(f"{path}: no time column {time_column!r} in header {header}")
-    if trajectory_column is None:
-        trajectory_column = next((c for c in ("trajectory", "traj", "path") if c in header), None)
-    elif trajectory_column not in header:
-        raise ValueError(f"{path}: no trajectory column {trajectory_column!r} in header {header}")
-    if energy_column is None:
-        energy_column = next((c for c in ("H", "energy") if c in header), None)
-    elif energy_column not in header:
-        raise ValueError(f"{path}: no energy column {energy_column!r} in header {header}")
-    used = {time_column, trajectory_column, energy_column}
+        dup = sorted({h for h in header if header.count(h) > 1})
+        raise ValueError(f"{path}: duplicate column names {dup} in header {header}")
+
+    def named(option, name):
+        if name is not None and name not in header:
+            raise ValueError(f"{path}: no {option} column {name!r} in header {header}")
+        return name
+
+    def pick(option, name, candidates, required=False):
+        if name is not None:
+            return named(option, name)
+        found = next((c for c in candidates if c in header), None)
+        if found is None and required:
+            raise ValueError(
+                f"{path}: no {option} column: expected one of {list(candidates)} (or name it: "
+                f"--{option}-column NAME / {option}_column=NAME); header {header}")
+        return found
+
+    def named_list(option, names):
+        missing = [c for c in names if c not in header]
+        if missing:
+            raise ValueError(f"{path}: {option} columns {missing} not in header {header}")
+        return list(names)
+
+    time_column = pick("time", time_column, TIME_NAMES, required=True)
+    trajectory_column = pick("trajectory", trajectory_column, TRAJECTORY_NAMES)
+    energy_column = pick("energy", energy_column, ENERGY_NAMES)
+    ignore = named_list("ignored", ignore_columns)
+    taken = {time_column, trajectory_column, energy_column, *ignore}
     if state_columns is None:
-        rest = [c for c in header if c not in used]
-        state_columns = [c for c in rest if not (c.startswith("d") and c[1:] in rest)]
-    missing = [c for c in state_columns if c not in header]
-    if missing or not state_columns:
-        raise ValueError(f"{path}: state columns {missing or state_columns} not in header {header}")
+        state_columns = _order_states([c for c in header if c not in taken and _STATE.match(c)])
+        if not state_columns:
+            raise ValueError(
+                f"{path}: no state columns recognised in header {header}: expected q, p; "
+                f"q1..qd, p1..pd; or x1..xn (or name them: --state-columns a,b)")
+    else:
+        state_columns = named_list("state", state_columns)
+    taken |= set(state_columns)
+    if input_columns is None:
+        input_columns = [c for c in header if c not in taken and _INPUT.match(c)]
+    else:
+        input_columns = named_list("input", input_columns)
+    taken |= set(input_columns)
     if derivative_columns is None:
-        guess = [f"d{c}" for c in state_columns]
-        derivative_columns = guess if all(g in header for g in guess) else None
-    elif any(c not in header for c in derivative_columns):
-        raise ValueError(f"{path}: derivative columns {derivative_columns} not all in {header}")
+        derivative_columns = _derivative_names([c for c in header if c not in taken],
+                                               state_columns)
+    else:
+        derivative_columns = named_list("derivative", derivative_columns)
+        if len(derivative_columns) != len(state_columns):
+            raise ValueError(f"{path}: {len(derivative_columns)} derivative columns for "
+                             f"{len(state_columns)} states {state_columns}")
+    taken |= set(derivative_columns or [])
+    unknown = [c for c in header if c not in taken]
+    if unknown:
+        raise ValueError(
+            f"{path}: column(s) {unknown} not recognised. Read as time: {time_column!r}, "
+            f"trajectory id: {trajectory_column!r}, states: {state_columns}"
+            + (f", inputs: {input_columns}" if input_columns else "")
+            + ". Name what they are (--state-columns, --input-columns, --trajectory-column, "
+            "--time-column) or skip them (--ignore-columns); see `sphnn train --help` for the "
+            "layout")
 
     col = {name: j for j, name in enumerate(header)}
+    numeric = [time_column, *state_columns, *input_columns, *(derivative_columns or []),
+               *([energy_column] if energy_column else [])]
     values = np.full((len(rows), len(header)), np.nan)
     for r, row in enumerate(rows):
         if len(row) != len(header):
             raise ValueError(
                 f"{path}: row {r + 2} has {len(row)} fields, the header has {len(header)}"
             )
-        for j, cell in enumerate(row):
-            if header[j] == trajectory_column:
-                continue
+        for c in numeric:
+            cell = row[col[c]]
             try:
-                values[r, j] = float(cell)
+                values[r, col[c]] = float(cell)
             except ValueError:
+                hint = (f"; if it is a trajectory id, pass --trajectory-column {c}"
+                        if c in state_columns or c == time_column else "")
                 raise ValueError(
-                    f"{path}: row {r + 2}, column {header[j]!r}: {cell!r} is not a number"
+                    f"{path}: row {r + 2}, column {c!r}: {cell!r} is not a number{hint}"
                 ) from None
-    numeric = [c for c in [time_column, *state_columns, *(derivative_columns or []),
-                           *([energy_column] if energy_column else [])]]
     for c in numeric:
         bad = np.flatnonzero(~np.isfinite(values[:, col[c]]))
         if bad.size:
@@ -528,22 +638,27 @@ def _read_csv(path, time_column, trajectory_column, state_columns, derivative_co
         bad = np.flatnonzero(np.diff(t) <= 0)
         if bad.size:
             r = g[bad[0] + 1]
+            hint = ("; several trajectories one after another? name their id column "
+                    "(--trajectory-column NAME)" if trajectory_column is None else "")
             raise ValueError(
                 f"{path}: time is not strictly increasing in trajectory {name!r} at row {r + 2} "
-                f"(t = {t[bad[0] + 1]:.6g} after {t[bad[0]]:.6g})"
+                f"(t = {t[bad[0] + 1]:.6g} after {t[bad[0]]:.6g}){hint}"
             )
-    pick = lambda cols: np.stack([values[g][:, [col[c] for c in cols]] for g in groups])
+    stack = lambda cols: np.stack([values[g][:, [col[c] for c in cols]] for g in groups])
     t = np.stack([values[g, col[time_column]] for g in groups])
-    x = pick(state_columns)
-    dx = pick(derivative_columns) if derivative_columns else None
+    x = stack(state_columns)
+    dx = stack(derivative_columns) if derivative_columns else None
+    u = stack(input_columns) if input_columns else None
     energy = np.stack([values[g, col[energy_column]] for g in groups]) if energy_column else None
     meta = {"columns": {"time": time_column, "trajectory": trajectory_column,
-                        "state": state_columns, "derivatives": derivative_columns,
-                        "energy": energy_column}, "trajectory_ids": names}
-    return t, x, dx, energy, meta
+                        "state": state_columns, "input": input_columns or None,
+                        "derivatives": derivative_columns, "energy": energy_column,
+                        "ignored": ignore or None},
+            "n_trajectory_ids": len(names), "trajectory_ids": names[:20]}
+    return t, x, dx, energy, u, meta
 
 
-def _check_arrays(t, x, dx, energy, where):
+def _check_arrays(t, x, dx, energy, where, *, u=None):
     if x.ndim != 3:
         raise ValueError(f"{where}: x must have shape (N, T, n), got {x.shape}")
     if t.shape != x.shape[:2]:
@@ -552,20 +667,24 @@ def _check_arrays(t, x, dx, energy, where):
         )
     if x.shape[1] < 2:
         raise ValueError(f"{where}: trajectories need at least 2 times, got {x.shape[1]}")
-    for name, a in (("t", t), ("x", x), ("dx", dx), ("energy", energy)):
+    for name, a in (("t", t), ("x", x), ("dx", dx), ("energy", energy), ("u", u)):
         if a is None:
             continue
-        if name in ("dx",) and a.shape != x.shape:
+        if name == "dx" and a.shape != x.shape:
             raise ValueError(f"{where}: dx must have the shape of x {x.shape}, got {a.shape}")
         if name == "energy" and a.shape != x.shape[:2]:
             raise ValueError(f"{where}: energy must have shape {x.shape[:2]}, got {a.shape}")
+        if name == "u" and (a.ndim != 3 or a.shape[:2] != x.shape[:2]):
+            raise ValueError(f"{where}: u must have shape ({x.shape[0]}, {x.shape[1]}, m), "
+                             f"got {a.shape}")
         if isinstance(a, jax.core.Tracer):
             continue
         finite = np.isfinite(a)
         if not finite.all():
             idx = np.argwhere(~finite)[0]
             raise ValueError(
-                f"{where}: NaN/Inf in {name} at trajectory {idx[0]}, time index {idx[1]}"
+                f"{where}: NaN/Inf in {name} at trajectory {idx[0]}"
+                + (f", time index {idx[1]}" if len(idx) > 1 else "")
             )
     if not isinstance(t, jax.core.Tracer):
         bad = np.argwhere(np.diff(t, axis=1) <= 0)
@@ -582,5 +701,5 @@ def _bounds_text(v) -> str:
     return f"{float(a):g}" if a.ndim == 0 else ",".join(f"{float(b):g}" for b in a)
 
 
-__all__ = ["Batch", "Dataset", "generate", "load_trajectories", "make_batch", "sample_indices",
-           "uniform"]
+__all__ = ["CSV_COLUMNS", "CSV_LAYOUT", "Batch", "Dataset", "estimate_derivatives", "generate",
+           "load_trajectories", "make_batch", "sample_indices", "uniform"]

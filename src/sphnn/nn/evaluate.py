@@ -1,9 +1,11 @@
 """Evaluation of learned models: rollouts from test initial states and metrics.
 
-Deterministic models are integrated with 16 RK4 steps per sampling interval
-(or Diffrax's adaptive ``Tsit5``) on the test time grid, as Desai et al.
-integrate theirs with an accurate ODE solver; stochastic
-models are simulated with :func:`sphnn.simulate` on their ``as_system()``.
+Every rollout runs on the model's ``as_system()`` (a learned model is a
+system): deterministic models with 16 RK4 steps per sampling interval through
+:func:`sphnn.solve` (or Diffrax's adaptive ``Tsit5``,
+:func:`sphnn.solve_adaptive`) on the test time grid, as Desai et al.
+integrate theirs with an accurate ODE solver; stochastic models with
+:func:`sphnn.simulate`.
 
 Metrics (Desai et al.): the state MSE ``(1/2N) Σ ((q − q̂)² + (p − p̂)²)``, i.e.
 the mean over trajectories, times and components of the squared error, and
@@ -17,29 +19,14 @@ from __future__ import annotations
 
 import math
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from .data import Dataset, integrate_grid
-
-
-@eqx.filter_jit
-def _ode_rollout(model, x0, ts, rtol, atol):
-    import diffrax
-
-    term = diffrax.ODETerm(lambda t, x, args: model.drift(t, x))
-    ctrl = diffrax.PIDController(rtol=rtol, atol=atol)
-
-    def one(x):
-        sol = diffrax.diffeqsolve(term, diffrax.Tsit5(), ts[0], ts[-1], (ts[1] - ts[0]) / 4, x,
-                                  saveat=diffrax.SaveAt(ts=ts), stepsize_controller=ctrl,
-                                  max_steps=None, throw=False)
-        return sol.ys
-
-    return jax.vmap(one)(x0)
+from ..simulate import simulate
+from ..solve import solve, solve_adaptive
+from .data import Dataset
 
 
 def rollout(
@@ -69,15 +56,8 @@ def rollout(
     x0 = jnp.atleast_2d(jnp.asarray(x0, float))
     t = jnp.asarray(t, float)
     if not getattr(model, "is_stochastic", False):
-        if method == "rk4":
-            _uniform(t)
-            return integrate_grid(model.drift, x0, t, substeps)
-        if method != "diffrax":
-            raise ValueError(f"method must be 'rk4' or 'diffrax', got {method!r}")
-        tol = 1e-9 if x0.dtype == jnp.float64 else 1e-6
-        return _ode_rollout(model, x0, t, rtol or tol, atol or tol)
-    from ..simulate import simulate
-
+        return flow(model.as_system(), x0, t, rtol=rtol, atol=atol, substeps=substeps,
+                    method=method)
     dts = _uniform(t)
     if key is None:
         raise ValueError("a stochastic rollout needs a key (jax.random.key(seed))")
@@ -89,6 +69,24 @@ def rollout(
                     save_every=sde_substeps, t0=float(t[0]), keep_increments=False,
                     progress=False)
     return traj.x
+
+
+def flow(system, x0: Float[Array, "P n"], t: Float[Array, " T"], *, substeps: int = 16,
+         method: str = "rk4", rtol: float | None = None,
+         atol: float | None = None) -> Float[Array, "P T n"]:
+    """The noise-free flow of ``system`` (``system.noise_free()``) from ``x0`` on
+    the times ``t``: ``substeps`` RK4 steps per interval of a uniform grid
+    (``method="rk4"``) or Diffrax's adaptive ``Tsit5`` to ``rtol = atol = 1e-9``
+    (float64; 1e-6 in float32) on any grid (``method="diffrax"``)."""
+    system = system.noise_free()
+    if method == "rk4":
+        dts = _uniform(t)
+        return solve(system, x0, float(t[-1]), float(dts[0]) / substeps, scheme="rk4",
+                     save_every=substeps, t0=float(t[0])).x
+    if method != "diffrax":
+        raise ValueError(f"method must be 'rk4' or 'diffrax', got {method!r}")
+    tol = 1e-9 if x0.dtype == jnp.float64 else 1e-6
+    return solve_adaptive(system, x0, t, rtol=rtol or tol, atol=atol or tol, throw=False)
 
 
 def _uniform(t):
@@ -125,6 +123,12 @@ def diffusion_error(model, system, x: Float[Array, "k n"], t: float = 0.0) -> di
     ``√diag(ΣΣᵀ)`` averaged over the states."""
     from ..structure import as_dense
 
+    if not getattr(model, "is_stochastic", False):
+        raise ValueError(f"diffusion_error compares a learned noise Σ_θ, and "
+                         f"{type(model).__name__} is deterministic (it has none); train a "
+                         f"StochasticPHNN to learn Σ")
+    if not getattr(system, "noise_dim", 0):
+        raise ValueError("diffusion_error: the reference system has no noise Σ to compare with")
     x = jnp.atleast_2d(jnp.asarray(x, float))
     S_hat = jax.vmap(lambda z: model.diffusion(t, z))(x)
     S = jax.vmap(lambda z: as_dense(system.diffusion(t, z)))(x)
@@ -139,48 +143,109 @@ def diffusion_error(model, system, x: Float[Array, "k n"], t: float = 0.0) -> di
 
 
 def law_comparison(model, data: Dataset, *, key: PRNGKeyArray, paths_per_state: int = 20,
-                   substeps: int = 10) -> dict:
-    """The law of the learned SDE against the data: simulate ``paths_per_state``
-    paths of the model from each trajectory's initial state and compare the
-    mean and variance over paths at every time with those of the data.
+                   substeps: int = 10, system=None) -> dict:
+    """The law of the learned SDE against the truth, **per initial state**.
 
-    Returns the per-time ``mean_true, mean_model, var_true, var_model``
-    (``(T, n)``) and their RMS differences relative to the data's RMS."""
+    The trajectories of ``data`` are grouped by initial state (identical
+    ``x₀``); from each, ``paths_per_state`` paths of the model are simulated,
+    and their mean and variance at every time are compared with the truth's
+    *from the same initial state*: those of ``paths_per_state`` paths of
+    ``system`` when it is given, else those of the data's paths from that state
+    (which needs several per state). Pooling paths from different initial
+    states would compare mixtures instead, where the spread of the initial
+    states hides errors in the noise.
+
+    Returns ``t``; per-state moments ``mean_true, mean_model, var_true,
+    var_model`` (``(S, T, n)``); ``mean_rel_error`` and ``var_rel_error``, the RMS
+    over states, times and components of the per-state differences relative
+    to the RMS of the true per-state moments (``None`` when no truth per state
+    is available); ``calibration``: the mean over the data's samples of
+    ``(x − m_model)² / v_model`` (≈ 1 for a right model, ≫ 1 when the model's
+    spread is too narrow or its mean off) and ``coverage``, the fraction of
+    data samples inside the model's ±1.96 σ band (≈ 0.95); ``n_states``,
+    ``paths_per_state`` and ``truth`` (``"system"``, ``"data"`` or ``None``)."""
     t = np.asarray(data.t[0])
-    xs = rollout(model, data.x[:, 0], t, key=key, paths_per_state=paths_per_state,
-                 sde_substeps=substeps)
-    m_true, v_true = jnp.mean(data.x, 0), jnp.var(data.x, 0)
-    m_mod, v_mod = jnp.mean(xs, 0), jnp.var(xs, 0)
-    rel = lambda a, b: float(jnp.sqrt(jnp.mean((a - b) ** 2)) / jnp.sqrt(jnp.mean(b**2)))
+    x = np.asarray(data.x, dtype=np.float64)  # moments in float64 whatever JAX runs in
+    x0, group = np.unique(x[:, 0], axis=0, return_inverse=True)
+    group = np.asarray(group).reshape(-1)
+    S = x0.shape[0]
+    k_model, k_true = jax.random.split(key)
+    xs = np.asarray(rollout(model, jnp.asarray(x0), t, key=k_model,
+                            paths_per_state=paths_per_state, sde_substeps=substeps),
+                    dtype=np.float64)
+    xs = xs.reshape(S, paths_per_state, *xs.shape[1:])
+    m_mod, v_mod = xs.mean(1), xs.var(1)
+    truth = None
+    m_true = v_true = None
+    if system is not None:
+        dts = _uniform(t)
+        ref = simulate(system, jnp.repeat(jnp.asarray(x0), paths_per_state, axis=0),
+                       float(t[-1]), float(dts[0]) / substeps, key=k_true, save_every=substeps,
+                       t0=float(t[0]), keep_increments=False, progress=False)
+        xr = np.asarray(ref.x, dtype=np.float64).reshape(S, paths_per_state, *xs.shape[2:])
+        m_true, v_true, truth = xr.mean(1), xr.var(1), "system"
+    elif np.all(np.bincount(group, minlength=S) >= 2):
+        m_true = np.stack([x[group == s].mean(0) for s in range(S)])
+        v_true = np.stack([x[group == s].var(0) for s in range(S)])
+        truth = "data"
+    rel = lambda a, b: float(np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b**2)))
+    z2 = (x - m_mod[group]) ** 2 / np.maximum(v_mod[group], 1e-300)
+    inside = z2[:, 1:] <= 1.96**2  # the common initial state has no spread
     return {"t": t, "mean_true": m_true, "mean_model": m_mod, "var_true": v_true,
-            "var_model": v_mod, "mean_rel_error": rel(m_mod, m_true),
-            "var_rel_error": rel(v_mod, v_true)}
+            "var_model": v_mod,
+            "mean_rel_error": None if truth is None else rel(m_mod, m_true),
+            "var_rel_error": None if truth is None else rel(v_mod[:, 1:], v_true[:, 1:]),
+            "calibration": float(np.mean(z2[:, 1:])), "coverage": float(np.mean(inside)),
+            "n_states": S, "paths_per_state": paths_per_state, "truth": truth}
+
+
+def drift_error(model, system, x: Float[Array, "k n"], t: float = 0.0) -> dict:
+    """Learned drift against the true one at the states ``x``: ``rel_error`` is
+    the relative RMS ``‖f_θ − f‖ / ‖f‖`` over states and components,
+    ``rel_error_per_component`` the same per component."""
+    x = jnp.atleast_2d(jnp.asarray(x, float))
+    f_hat = np.asarray(jax.vmap(lambda z: model.drift(t, z))(x))
+    f = np.asarray(jax.vmap(lambda z: system.drift(t, z))(x))
+    per = np.sqrt(np.mean((f_hat - f) ** 2, 0) / np.maximum(np.mean(f**2, 0), 1e-300))
+    return {"rel_error": float(np.sqrt(np.mean((f_hat - f) ** 2) / np.mean(f**2))),
+            "rel_error_per_component": per.tolist()}
 
 
 def evaluate(model, test: Dataset, system=None, *, key: PRNGKeyArray | None = None,
              paths_per_state: int = 20) -> dict:
     """Roll the model out from the test initial states on the test time grid and
     report ``state_mse``, ``energy_mse`` (when the true system is known),
-    ``mae`` (the time-averaged MAE) and ``mae_t`` (``(T, n)`` as a list). For a
-    stochastic model with a known system, also ``sigma`` (see
-    :func:`diffusion_error`) and ``law`` (see :func:`law_comparison`)."""
+    ``mae`` (the time-averaged MAE) and ``mae_t`` (``(T, n)`` as a list); with a
+    known system also ``drift`` (see :func:`drift_error`, at the test states).
+    For a stochastic model: ``law`` (see :func:`law_comparison`, per initial
+    state, against the system when known), ``mean_state_mse`` (the model's mean
+    path against the true one, or the data) and, with a known system,
+    ``sigma`` (see :func:`diffusion_error`). The same ``key`` gives the same
+    numbers."""
     t = test.t[0]
     if not np.allclose(np.asarray(test.t), np.asarray(t)[None]):
         raise ValueError("evaluate needs all test trajectories on the same time grid")
     key = jax.random.key(0) if key is None else key
     k1, k2 = jax.random.split(key)
     out: dict = {"n_test": test.n_traj, "t1": float(t[-1]), "model": type(model).__name__}
+    states = test.x.reshape(-1, test.state_dim)[:: max(1, test.x.shape[1] // 50)]
     if getattr(model, "is_stochastic", False):
-        law = law_comparison(model, test, key=k1, paths_per_state=paths_per_state)
-        out["mean_state_mse"] = state_mse(test.x.mean(0), law["mean_model"])
-        out["law"] = {"mean_rel_error": law["mean_rel_error"],
-                      "var_rel_error": law["var_rel_error"]}
+        law = law_comparison(model, test, key=k1, paths_per_state=paths_per_state,
+                             system=system)
+        if law["mean_true"] is not None:  # per initial state
+            out["mean_state_mse"] = state_mse(law["mean_true"], law["mean_model"])
+        else:  # one data path per state: the mean over the test set
+            out["mean_state_mse"] = state_mse(np.asarray(test.x).mean(0),
+                                              law["mean_model"].mean(0))
+        out["law"] = {k: law[k] for k in ("mean_rel_error", "var_rel_error", "calibration",
+                                          "coverage", "n_states", "paths_per_state", "truth")}
         if system is not None:
-            states = test.x.reshape(-1, test.state_dim)[:: max(1, test.x.shape[1] // 50)]
             out["sigma"] = diffusion_error(model, system, states)
-        pred = integrate_grid(_DriftOnly(model).drift, test.x[:, 0], t, 16)
+        pred = flow(model.as_system(), test.x[:, 0], t)
     else:
         pred = rollout(model, test.x[:, 0], t)
+    if system is not None:
+        out["drift"] = drift_error(model, system, states)
     out["state_mse"] = state_mse(test.x, pred)
     mae_t = mae_over_time(test.x, pred)
     out["mae"] = float(jnp.mean(mae_t))
@@ -191,14 +256,5 @@ def evaluate(model, test: Dataset, system=None, *, key: PRNGKeyArray | None = No
     return out
 
 
-class _DriftOnly(eqx.Module):
-    """The noise-free flow of a stochastic model (its Itô drift as an ODE)."""
-
-    model: eqx.Module
-
-    def drift(self, t, x):
-        return self.model.drift(t, x)
-
-
-__all__ = ["diffusion_error", "energy_mse", "evaluate", "law_comparison", "mae_over_time",
-           "rollout", "state_mse"]
+__all__ = ["diffusion_error", "drift_error", "energy_mse", "evaluate", "flow", "law_comparison",
+           "mae_over_time", "rollout", "state_mse"]

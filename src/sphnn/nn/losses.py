@@ -15,8 +15,9 @@ from collections.abc import Callable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import optimistix as optx
 
+from ..schemes import RK4, Midpoint
+from ..solve import solve
 from .data import Batch
 
 
@@ -146,45 +147,14 @@ def gaussian_nll_loss(jitter: float = 1e-8) -> Loss:
 
 
 # ------------------------------------------------------------ VER loss
-def midpoint_step(field: Callable, t, x, h, *, solver: str = "newton", tol: float | None = None,
-                  max_steps: int = 32):
-    """One implicit-midpoint step ``x' = x + h f(t + h/2, (x + x')/2)``.
-
-    ``solver="newton"`` solves it with Optimistix's Newton method and
-    differentiates through the solution by the implicit function theorem
-    (``optx.ImplicitAdjoint``); ``"fixed_point"`` iterates the map
-    ``max_steps`` times and backpropagates through the iterations
-    (cheaper for small ``h``·Lip(f))."""
-    tol = tol if tol is not None else (1e-10 if x.dtype == jnp.float64 else 1e-5)
-    y0 = x + h * field(t, x)
-    if solver == "fixed_point":
-        def body(y, _):
-            return x + h * field(t + 0.5 * h, 0.5 * (x + y)), None
-
-        y, _ = jax.lax.scan(body, y0, None, length=max_steps)
-        return y
-    if solver != "newton":
-        raise ValueError(f"solver must be 'newton' or 'fixed_point', got {solver!r}")
-
-    def residual(y, args):
-        f, x, t, h = args
-        return y - x - h * f(t + 0.5 * h, 0.5 * (x + y))
-
-    sol = optx.root_find(residual, optx.Newton(rtol=tol, atol=tol), y0, args=(field, x, t, h),
-                         adjoint=optx.ImplicitAdjoint(), max_steps=max_steps, throw=False)
-    return sol.value
-
-
-def rollout_midpoint(model, x0, t0, h, steps: int, *, solver: str = "newton"):
-    """Implicit-midpoint rollout ``(steps + 1, n)`` of ``model.drift`` from ``x0``."""
-    field = model.drift
-
-    def body(x, k):
-        y = midpoint_step(field, t0 + k * h, x, h, solver=solver)
-        return y, y
-
-    _, ys = jax.lax.scan(body, x0, jnp.arange(steps))
-    return jnp.concatenate([x0[None], ys], axis=0)
+def _rollout(system, x0, t0, h, steps: int, scheme, *, key=None, n_paths=None, substeps=1,
+             adjoint="direct"):
+    """States ``(paths, steps + 1, n)`` of ``system`` from ``x0`` at the
+    sampling times ``t0 + j h`` (``substeps`` scheme steps each), through
+    :func:`sphnn.solve` (traceable: ``t0`` and ``h`` may be traced)."""
+    return solve(system, x0, None, h / substeps, t0=t0, steps=steps * substeps,
+                 save_every=substeps, scheme=scheme, key=key, n_paths=n_paths,
+                 keep_increments=False, adjoint=adjoint).x
 
 
 def ver_loss(lam_E: float = 1.0, *, period: float = 2 * jnp.pi, n_rollouts: int = 4,
@@ -211,9 +181,15 @@ def ver_loss(lam_E: float = 1.0, *, period: float = 2 * jnp.pi, n_rollouts: int 
     16-wide HNN on the unit spring stays at L_VER ≈ 2.4 for 1500 Adam steps
     without the ramp); with it the vector-field and energy terms first shape
     ``H_θ`` and the rollout term then refines it.
-    The implicit step is solved by Newton's method with the implicit-function
-    adjoint (:func:`midpoint_step`); ``solver="fixed_point"`` is the cheaper
-    alternative."""
+    The rollout is :func:`sphnn.solve` with the implicit midpoint scheme on the
+    model's noise-free system (``model.as_system().noise_free()``); its stage
+    equation is solved by Newton's method and differentiated by the implicit
+    function theorem, or (``solver="fixed_point"``) by 32 fixed-point
+    iterations differentiated through, cheaper for small ``h``·Lip(f)."""
+    scheme = (Midpoint(iteration="fixed_point", max_steps=32) if solver == "fixed_point"
+              else Midpoint())
+    if solver not in ("newton", "fixed_point"):
+        raise ValueError(f"solver must be 'newton' or 'fixed_point', got {solver!r}")
 
     def fn(model, batch):
         dx = _need(batch, "dx", "ver_loss")
@@ -230,8 +206,8 @@ def ver_loss(lam_E: float = 1.0, *, period: float = 2 * jnp.pi, n_rollouts: int 
                                        if rollout_warmup > 0 else 1.0)
             steps = win.shape[1] - 1
             h_step = batch.dt[: win.shape[0]]
-            pred = jax.vmap(lambda x0, t0, hh: rollout_midpoint(model, x0, t0, hh, steps,
-                                                                solver=solver))(
+            system = model.as_system().noise_free()
+            pred = jax.vmap(lambda x0, t0, hh: _rollout(system, x0, t0, hh, steps, scheme)[0])(
                 win[:, 0], batch.window_t, h_step)
             total = total + weight * jnp.mean(jnp.sum((pred - win) ** 2, -1))
         return total
@@ -263,17 +239,10 @@ def coisotropy_penalty(lam: float = 1.0) -> Loss:
 
 
 # ---------------------------------------------------------- embedded RK4
-def rk4_step(field: Callable, t, x, h):
-    """One classical Runge–Kutta step of ``ẋ = field(t, x)``."""
-    k1 = field(t, x)
-    k2 = field(t + h / 2, x + h / 2 * k1)
-    k3 = field(t + h / 2, x + h / 2 * k2)
-    k4 = field(t + h, x + h * k3)
-    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-
-
 def _rk4(model, batch):
-    pred = jax.vmap(lambda t, x, h: rk4_step(model.drift, t, x, h))(batch.t, batch.x, batch.dt)
+    system = model.as_system().noise_free()
+    pred = jax.vmap(lambda t, x, h: _rollout(system, x, t, h, 1, RK4())[0, -1])(
+        batch.t, batch.x, batch.dt)
     r = (pred - batch.x_next) / batch.dt[:, None]
     return jnp.mean(jnp.sum(r**2, -1))
 
@@ -285,8 +254,67 @@ rk4_loss = Loss(_rk4, name="rk4")
 derivatives."""
 
 
+# ------------------------------------------------------ training by simulation
+def rollout_loss(period: float = 1.0, *, n_windows: int = 16, substeps: int = 4,
+                 n_paths: int = 64, scheme: str | None = None, jitter: float = 1e-8,
+                 seed: int = 0) -> Loss:
+    """Training by simulation: the model is integrated by :func:`sphnn.solve`
+    over windows of the data (``L = round(period/Δt)`` sampling intervals,
+    ``substeps`` scheme steps each) and gradients flow through the scheme.
+
+    - Deterministic model (multiple shooting): from each window's first
+      observed state ``x_0`` the model's flow ``x̂_j`` is compared with the data,
+      ``L_roll = mean_windows (1/L) Σ_{j=1..L} ‖x̂_j − x_j‖²`` (RK4 by default).
+    - Stochastic model (simulated moment matching): ``n_paths`` paths of the
+      model from each ``x_0`` under **common random numbers** (increments from
+      a fixed key, the same at every evaluation, so the loss is a smooth
+      function of θ), their mean ``m_j`` and covariance ``P_j`` at each
+      sampling time, and the Gaussian negative log-likelihood of the observed
+      states, ``mean_windows (1/L) Σ_j −log N(x_j; m_j, P_j + jitter·I)``
+      (a composite likelihood of the marginals). The transition law over a
+      sampling interval is the model's own, propagated by the scheme over
+      ``substeps`` steps, not one Euler step: it stays right at coarse Δt.
+      Scheme: Heun for a Stratonovich model, Euler–Maruyama otherwise.
+
+    ``n_windows`` windows per batch; ``seed`` fixes the common random numbers.
+    """
+    key = jax.random.key(seed)
+
+    def fn(model, batch):
+        win = _need(batch, "window", "rollout_loss")
+        L = win.shape[1] - 1
+        h = batch.dt[: win.shape[0]]
+        system = model.as_system()
+        if not system.is_stochastic:
+            pred = jax.vmap(lambda x0, t0, hh: _rollout(
+                system, x0, t0, hh, L, scheme or "rk4", substeps=substeps)[0])(
+                win[:, 0], batch.window_t, h)
+            return jnp.mean(jnp.sum((pred[:, 1:] - win[:, 1:]) ** 2, -1))
+        sch = scheme or ("heun" if system.convention == "stratonovich" else "euler_maruyama")
+        n = win.shape[-1]
+
+        def window_nll(x0, t0, hh, obs, w):
+            xs = _rollout(system, x0, t0, hh, L, sch, key=jax.random.fold_in(key, w),
+                          n_paths=n_paths, substeps=substeps)[:, 1:]      # (paths, L, n)
+            m = jnp.mean(xs, 0)
+            d = xs - m
+            P = jnp.einsum("pli,plj->lij", d, d) / (n_paths - 1) + jitter * jnp.eye(n)
+            chol = jnp.linalg.cholesky(P)
+            z = jax.vmap(lambda c, v: jax.scipy.linalg.solve_triangular(c, v, lower=True))(
+                chol, obs[1:] - m)
+            logdet = 2 * jnp.sum(jnp.log(jnp.diagonal(chol, axis1=-2, axis2=-1)), -1)
+            return jnp.mean(0.5 * jnp.sum(z**2, -1) + 0.5 * logdet
+                            + 0.5 * n * jnp.log(2 * jnp.pi))
+
+        w_idx = jnp.arange(win.shape[0])
+        return jnp.mean(jax.vmap(window_nll)(win[:, 0], batch.window_t, h, win, w_idx))
+
+    return Loss(fn, name=f"rollout(period={period:g}, substeps={substeps})",
+                period=float(period), n_windows=int(n_windows))
+
+
 LOSSES = {"qp": lambda **kw: qp_loss, "dd": drift_diffusion_loss, "ver": ver_loss,
-          "nll": gaussian_nll_loss, "rk4": lambda **kw: rk4_loss}
+          "nll": gaussian_nll_loss, "rk4": lambda **kw: rk4_loss, "rollout": rollout_loss}
 
 __all__ = ["LOSSES", "Loss", "coisotropy_penalty", "drift_diffusion_loss", "gaussian_nll_loss",
-           "midpoint_step", "qp_loss", "rk4_loss", "rk4_step", "rollout_midpoint", "ver_loss"]
+           "qp_loss", "rk4_loss", "rollout_loss", "ver_loss"]

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from typing import Literal
 
 import equinox as eqx
@@ -80,6 +81,130 @@ def _count(model) -> int:
     return int(sum(np.prod(leaf.shape) for leaf in leaves))
 
 
+# ------------------------------------------------------- known structure (parts)
+@dataclass(frozen=True)
+class Separable:
+    """What a user knows about the energy: ``H(q, p) = T(p) + V(q)`` (a
+    mechanical system with ``x = (q, p)``), passed as ``hamiltonian=Separable(...)``.
+
+    ``kinetic="quadratic"``: ``T(p) = ½ pᵀ M⁻¹ p`` with ``M`` the known
+    ``mass`` (a number, a diagonal ``(d,)`` or a ``(d, d)`` SPD matrix) or, when
+    ``mass`` is ``None``, a learned SPD ``M⁻¹ = LLᵀ + εI``; ``kinetic="learned"``:
+    ``T`` an MLP of ``p``. ``V`` is always an MLP of ``q``."""
+
+    kinetic: Literal["quadratic", "learned"] = "quadratic"
+    mass: float | list | None = None
+
+    def spec(self) -> dict:
+        m = self.mass
+        m = m if m is None or isinstance(m, int | float) else np.asarray(m, float).tolist()
+        return {"kind": "separable", "kinetic": self.kinetic, "mass": m}
+
+
+def _inverse_mass(mass, d: int) -> np.ndarray | None:
+    if mass is None:
+        return None
+    M = np.asarray(mass, dtype=float)
+    if M.ndim == 0:
+        M = float(M) * np.eye(d)
+    elif M.ndim == 1:
+        M = np.diag(M)
+    if M.shape != (d, d) or not np.allclose(M, M.T) or np.linalg.eigvalsh(M).min() <= 0:
+        raise ValueError(f"Separable: mass must be a positive number, a positive (d,) = ({d},) "
+                         f"diagonal or an SPD ({d}, {d}) matrix, got {np.asarray(mass).tolist()}")
+    return np.linalg.inv(M)
+
+
+class SeparableHamiltonian(eqx.Module):
+    """``H(q, p) = T(p) + V(q)`` (see :class:`Separable`): ``V`` an MLP of
+    ``q``; ``T`` quadratic with a known or learned SPD inverse mass, or an MLP."""
+
+    V_net: eqx.nn.MLP
+    T_net: eqx.nn.MLP | None
+    L_mass: Float[Array, "d d"] | None
+    M_inv: tuple | None = eqx.field(static=True)
+    d: int = eqx.field(static=True)
+
+    def __init__(self, d: int, spec: Separable, *, width: int, depth: int, activation: str,
+                 key: PRNGKeyArray):
+        if spec.kinetic not in ("quadratic", "learned"):
+            raise ValueError(f"Separable: kinetic must be 'quadratic' or 'learned', got "
+                             f"{spec.kinetic!r}")
+        if spec.kinetic == "learned" and spec.mass is not None:
+            raise ValueError("Separable: a known mass needs kinetic='quadratic'")
+        kV, kT = jax.random.split(key)
+        self.d = d
+        self.V_net = _mlp(d, "scalar", width, depth, activation, kV)
+        self.T_net = _mlp(d, "scalar", width, depth, activation, kT) \
+            if spec.kinetic == "learned" else None
+        M_inv = _inverse_mass(spec.mass, d)
+        self.M_inv = _as_tuple(M_inv)
+        self.L_mass = jnp.eye(d) if (spec.kinetic == "quadratic" and M_inv is None) else None
+
+    def inverse_mass(self) -> Float[Array, "d d"] | None:
+        """``M⁻¹`` (known, or learned ``LLᵀ + 10⁻⁶ I``); ``None`` for a learned ``T``."""
+        if self.M_inv is not None:
+            return jnp.asarray(self.M_inv)
+        if self.L_mass is not None:
+            return self.L_mass @ self.L_mass.T + 1e-6 * jnp.eye(self.d)
+        return None
+
+    def kinetic(self, p):
+        Minv = self.inverse_mass()
+        return self.T_net(p) if Minv is None else 0.5 * p @ Minv @ p
+
+    def potential(self, q):
+        return self.V_net(q)
+
+    def __call__(self, x):
+        return self.kinetic(x[self.d:]) + self.potential(x[: self.d])
+
+
+def _hamiltonian_part(hamiltonian, n: int, width: int, depth: int, act: str, key):
+    """The energy network: an MLP of ``x`` (``None``) or a :class:`Separable` one."""
+    if hamiltonian is None:
+        return _mlp(n, "scalar", width, depth, act, key), None
+    if isinstance(hamiltonian, dict):
+        hamiltonian = Separable(**{k: v for k, v in hamiltonian.items() if k != "kind"})
+    if not isinstance(hamiltonian, Separable):
+        raise ValueError(f"hamiltonian must be None (an MLP of x) or sphnn.nn.Separable(...), "
+                         f"got {hamiltonian!r}")
+    if n % 2:
+        raise ValueError(f"a separable H(q, p) = T(p) + V(q) needs an even state_dim, got {n}")
+    part = SeparableHamiltonian(n // 2, hamiltonian, width=width, depth=depth, activation=act,
+                                key=key)
+    return part, hamiltonian.spec()
+
+
+def _pattern(mask, shape, what: str, *, psd: bool = False) -> tuple | None:
+    """A 0/1 sparsity pattern as a static tuple (``None``: no pattern).
+
+    For ``R`` the pattern must itself be PSD (a union of full blocks, e.g.
+    ``diag(0, 1)`` for damping on the momenta only), so that ``(LLᵀ) ∘ K`` stays
+    PSD by the Schur product theorem."""
+    if mask is None:
+        return None
+    K = np.asarray(mask, dtype=float)
+    if K.shape != shape or not np.all((K == 0) | (K == 1)):
+        raise ValueError(f"{what} must be a 0/1 pattern of shape {shape}, got "
+                         f"{np.asarray(mask).tolist()}")
+    if psd and (not np.array_equal(K, K.T) or np.linalg.eigvalsh(K).min() < -1e-9):
+        raise ValueError(f"{what} must be symmetric and positive semi-definite (a union of full "
+                         f"blocks such as [[0, 0], [0, 1]]) so that R stays PSD; got {K.tolist()}")
+    return _as_tuple(K)
+
+
+def _known(value, shape, what: str, *, psd: bool = False) -> tuple | None:
+    if value is None:
+        return None
+    A = np.asarray(value, dtype=float)
+    if A.shape != shape:
+        raise ValueError(f"{what} must have shape {shape}, got {A.shape}")
+    if psd and (not np.allclose(A, A.T) or np.linalg.eigvalsh(A).min() < -1e-12):
+        raise ValueError(f"{what} must be symmetric positive semi-definite, got {A.tolist()}")
+    return _as_tuple(A)
+
+
 class LearnedModel(eqx.Module):
     """Common interface of the learned models (see the module docstring)."""
 
@@ -114,8 +239,10 @@ class PHNN(LearnedModel):
 
         q̇ = ∂H_θ₁/∂p,     ṗ = −∂H_θ₁/∂q + N_θ₃ ∂H_θ₁/∂p + F_θ₂(t)
 
-    with ``x = (q, p) ∈ R^{2d}``, ``H_θ₁`` an MLP, the damping ``N_θ₃`` a learned
-    ``d × d`` matrix and the force ``F_θ₂`` an MLP of ``t / t_scale``.
+    with ``x = (q, p) ∈ R^{2d}``, ``H_θ₁`` an MLP (or, with
+    ``hamiltonian=Separable(...)``, ``T(p) + V(q)`` with a known or learned
+    mass), the damping ``N_θ₃`` a learned ``d × d`` matrix and the force
+    ``F_θ₂`` an MLP of ``t / t_scale``.
 
     ``damping="dissipative"`` (default) constrains ``N = −L Lᵀ`` (negative
     semi-definite, so the model dissipates by construction); ``"free"`` learns
@@ -125,7 +252,7 @@ class PHNN(LearnedModel):
     ``u = F_θ₂(t)``.
     """
 
-    H_net: eqx.nn.MLP
+    H_net: eqx.nn.MLP | SeparableHamiltonian
     N_param: Float[Array, "d d"] | None
     F_net: eqx.nn.MLP | None
     d: int = eqx.field(static=True)
@@ -136,7 +263,7 @@ class PHNN(LearnedModel):
                  activation: str = "tanh", damping: Literal["dissipative", "free"] | None =
                  "dissipative", force: bool = False, force_width: int = 32,
                  force_depth: int = 2, t_scale: float = 1.0, init_damping: float = 0.1,
-                 key: PRNGKeyArray | None = None):
+                 hamiltonian: Separable | dict | None = None, key: PRNGKeyArray | None = None):
         if state_dim % 2:
             raise ValueError(f"PHNN needs x = (q, p) of even dimension, got state_dim={state_dim}")
         if damping not in ("dissipative", "free", None):
@@ -144,7 +271,8 @@ class PHNN(LearnedModel):
         k1, k2 = jax.random.split(_key(key))
         d = state_dim // 2
         self.d = d
-        self.H_net = _mlp(state_dim, "scalar", width, depth, activation, k1)
+        self.H_net, H_spec = _hamiltonian_part(hamiltonian, state_dim, width, depth, activation,
+                                               k1)
         self.damping_mode = damping
         if damping == "dissipative":
             self.N_param = math.sqrt(init_damping) * jnp.eye(d)
@@ -158,7 +286,7 @@ class PHNN(LearnedModel):
         self.config_json = json.dumps(dict(
             state_dim=state_dim, width=width, depth=depth, activation=activation,
             damping=damping, force=force, force_width=force_width, force_depth=force_depth,
-            t_scale=float(t_scale), init_damping=init_damping))
+            t_scale=float(t_scale), init_damping=init_damping, hamiltonian=H_spec))
 
     def hamiltonian(self, x: Float[Array, " n"]) -> Float[Array, ""]:
         """``H_θ₁(x)``."""
@@ -294,13 +422,21 @@ class StochasticPHNN(LearnedModel):
 
         dX = [(J − R_θ(X)) ∇H_θ(X) + G F_θ(t)] dt + Σ_θ(X) dW
 
-    - ``H_θ``: an MLP; ``R_θ = L_θ L_θᵀ`` (symmetric PSD by construction),
-      constant (``damping="constant"``) or state-dependent (``"state"``);
+    - ``H_θ``: an MLP of ``x``, or ``hamiltonian=Separable(...)``:
+      ``T(p) + V(q)`` with a quadratic (known or learned mass) or learned
+      kinetic part;
+    - ``R_θ = L_θ L_θᵀ`` (symmetric PSD by construction), constant
+      (``damping="constant"``) or state-dependent (``"state"``); what is known
+      about it: ``R_mask`` a 0/1 PSD pattern ``K`` (``R_θ = (LLᵀ) ∘ K``, e.g.
+      ``[[0, 0], [0, 1]]`` for friction on the momenta only) and ``R_known`` a
+      known PSD part added to it (``damping=None, R_known=R``: ``R`` fully known);
     - ``J``: known (an array; canonical by default for even ``n``) or learned
       skew ``A − Aᵀ`` (``J="learned"``);
     - ``G``: known input port (default ``[0; I]``), with optional ``F_θ(t)``;
     - ``Σ̃_θ``: ``"diagonal"`` (``n`` columns) or ``"full"`` (``n × noise_dim``),
-      constant or state-dependent (``state_dependent_noise=True``);
+      constant or state-dependent (``state_dependent_noise=True``); known
+      structure: ``noise_mask`` a 0/1 ``(n, noise_dim)`` sparsity pattern
+      (``Σ̃_θ ∘ K``) and ``noise_known`` a known part added to it;
     - ``coisotropic=True``: ``Σ_θ = (I − ∇H∇Hᵀ/(‖∇H‖² + ε)) Σ̃_θ`` (paper eq.
       ``eq:coisotropy`` holds up to ``ε``: ``|∇Hᵀ Σ_θ| ≤ √ε |Σ̃_θ|/2``), read in
       the Stratonovich sense by default, so that ``dH = (−∇HᵀR∇H + yᵀu) dt`` on
@@ -313,11 +449,15 @@ class StochasticPHNN(LearnedModel):
     ``E[ΔX]/Δt``); :meth:`diffusion` is ``Σ_θ(x)``.
     """
 
-    H_net: eqx.nn.MLP
+    H_net: eqx.nn.MLP | SeparableHamiltonian
     L_param: Array | eqx.nn.MLP | None
     A_param: Array | None
     F_net: eqx.nn.MLP | None
     S_param: Array | eqx.nn.MLP
+    R_pattern: tuple | None = eqx.field(static=True)
+    R_fixed: tuple | None = eqx.field(static=True)
+    S_pattern: tuple | None = eqx.field(static=True)
+    S_fixed: tuple | None = eqx.field(static=True)
     n: int = eqx.field(static=True)
     m: int = eqx.field(static=True)
     J_known: tuple | None = eqx.field(static=True)
@@ -339,11 +479,12 @@ class StochasticPHNN(LearnedModel):
                  noise_dim: int | None = None, state_dependent_noise: bool = False,
                  coisotropic: bool = False, convention: str | None = None, eps: float = 1e-12,
                  init_noise: float = 0.1, init_damping: float = 0.1, t_scale: float = 1.0,
-                 key: PRNGKeyArray | None = None):
+                 hamiltonian: Separable | dict | None = None, R_mask=None, R_known=None,
+                 noise_mask=None, noise_known=None, key: PRNGKeyArray | None = None):
         n = int(state_dim)
         kH, kL, kA, kF, kS = jax.random.split(_key(key), 5)
         self.n = n
-        self.H_net = _mlp(n, "scalar", width, depth, activation, kH)
+        self.H_net, H_spec = _hamiltonian_part(hamiltonian, n, width, depth, activation, kH)
         # J: known or learned skew
         if isinstance(J, str) and J == "canonical":
             if n % 2:
@@ -391,6 +532,10 @@ class StochasticPHNN(LearnedModel):
         if diffusion == "diagonal" and noise_dim not in (None, n):
             raise ValueError(f"a diagonal Σ has noise_dim = state_dim = {n}, got {noise_dim}")
         self.m = m
+        self.R_pattern = _pattern(R_mask, (n, n), "R_mask", psd=True)
+        self.R_fixed = _known(R_known, (n, n), "R_known", psd=True)
+        self.S_pattern = _pattern(noise_mask, (n, m), "noise_mask")
+        self.S_fixed = _known(noise_known, (n, m), "noise_known")
         self.state_noise = bool(state_dependent_noise)
         size = n if diffusion == "diagonal" else n * m
         if state_dependent_noise:
@@ -415,7 +560,9 @@ class StochasticPHNN(LearnedModel):
             G=_as_list(self.G_known), damping=damping, force=force, diffusion=diffusion,
             noise_dim=m, state_dependent_noise=self.state_noise, coisotropic=self.coisotropic,
             convention=convention, eps=self.eps, init_noise=init_noise,
-            init_damping=init_damping, t_scale=self.t_scale))
+            init_damping=init_damping, t_scale=self.t_scale, hamiltonian=H_spec,
+            R_mask=_as_list(self.R_pattern), R_known=_as_list(self.R_fixed),
+            noise_mask=_as_list(self.S_pattern), noise_known=_as_list(self.S_fixed)))
 
     @property
     def is_stochastic(self) -> bool:
@@ -436,14 +583,20 @@ class StochasticPHNN(LearnedModel):
         return None if self.G_known is None else jnp.asarray(self.G_known)
 
     def R_matrix(self, x=None) -> Float[Array, "n n"]:
-        """``R_θ(x) = L_θ(x) L_θ(x)ᵀ`` (symmetric PSD)."""
-        if self.L_param is None:
-            return jnp.zeros((self.n, self.n))
-        if self.damping_mode == "state":
-            L = jnp.reshape(self.L_param(x), (self.n, self.n))
-        else:
-            L = self.L_param
-        return L @ L.T
+        """``R_θ(x) = (L_θ(x) L_θ(x)ᵀ) ∘ K + R_known`` (symmetric PSD; ``K`` the
+        ``R_mask`` pattern, all ones by default)."""
+        R = jnp.zeros((self.n, self.n))
+        if self.L_param is not None:
+            if self.damping_mode == "state":
+                L = jnp.reshape(self.L_param(x), (self.n, self.n))
+            else:
+                L = self.L_param
+            R = L @ L.T
+            if self.R_pattern is not None:
+                R = R * jnp.asarray(self.R_pattern)
+        if self.R_fixed is not None:
+            R = R + jnp.asarray(self.R_fixed)
+        return R
 
     def force(self, t):
         if self.F_net is None:
@@ -454,8 +607,14 @@ class StochasticPHNN(LearnedModel):
         """``Σ̃_θ(x)`` before the coisotropic projection."""
         s = self.S_param(x) if self.state_noise else self.S_param
         if self.noise_mode == "diagonal":
-            return jnp.diag(jnp.reshape(s, (self.n,)))
-        return jnp.reshape(s, (self.n, self.m))
+            S = jnp.diag(jnp.reshape(s, (self.n,)))
+        else:
+            S = jnp.reshape(s, (self.n, self.m))
+        if self.S_pattern is not None:
+            S = S * jnp.asarray(self.S_pattern)
+        if self.S_fixed is not None:
+            S = S + jnp.asarray(self.S_fixed)
+        return S
 
     def noise(self, x) -> Float[Array, "n m"]:
         """``Σ_θ(x)``: ``Σ̃_θ`` or its projection ``(I − ĝĝᵀ)Σ̃_θ`` with
@@ -475,7 +634,7 @@ class StochasticPHNN(LearnedModel):
         bound methods (so the parameters stay leaves of the system's pytree),
         ``convention`` as configured (Stratonovich for the coisotropic model)."""
         R = None
-        if self.L_param is not None:
+        if self.L_param is not None or self.R_fixed is not None:
             R = self.R_matrix if self.damping_mode == "state" else self.R_matrix()
         constant_noise = not (self.state_noise or self.coisotropic)
         noise = self.raw_noise(None) if constant_noise else self.noise
@@ -500,4 +659,5 @@ MODELS: dict[str, type[LearnedModel]] = {
     "PHNN": PHNN, "StochasticPHNN": StochasticPHNN, "HNN": HNN, "MLPField": MLPField,
 }
 
-__all__ = ["HNN", "MLPField", "MODELS", "PHNN", "LearnedModel", "StochasticPHNN", "activation"]
+__all__ = ["HNN", "MLPField", "MODELS", "PHNN", "LearnedModel", "Separable",
+           "SeparableHamiltonian", "StochasticPHNN", "activation"]

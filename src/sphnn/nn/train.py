@@ -32,7 +32,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from ..filemodes import honour_umask
 from .data import Dataset, make_batch, sample_indices
+from .defaults import LR as DEFAULT_LR
 from .losses import Loss
 from .models import MODELS
 
@@ -96,7 +98,7 @@ def fit(
     *,
     steps: int = 2000,
     batch_size: int = 256,
-    lr: float | Callable = 1e-3,
+    lr: float | Callable = DEFAULT_LR,
     schedule: str = "cosine",
     warmup: int = 0,
     optimizer: optax.GradientTransformation | str | None = None,
@@ -137,8 +139,10 @@ def fit(
     patience: early stopping after this many evaluations without an
         improvement of the validation loss by more than ``min_delta``
         (relative).
-    divergence: stop when the training loss exceeds ``divergence`` times the
-        best one seen (the parameters revert to the best ones).
+    divergence: stop when the training loss rises above the best one seen by
+        more than ``(divergence − 1) · |best|`` (for a positive loss: exceeds
+        ``divergence`` times the best; losses such as a log-likelihood may be
+        negative); the parameters revert to the best ones.
     checkpoint_dir: save the best model there (``model.eqx`` + ``config.json``)
         at each improvement, and ``history.json`` at the end; ``config`` is
         stored alongside (e.g. the data and training settings).
@@ -154,6 +158,7 @@ def fit(
     _check_needs(loss, data, "training")
     if val_data is not None:
         _check_needs(val_loss, val_data, "validation")
+    _check_fit_inputs(model, data, val_data, batch_size, lr)
 
     window = loss.window_steps(data.dt)
     if window > data.n_times - 2:
@@ -161,6 +166,10 @@ def fit(
     arrays = _arrays(data)
     ii, kk = sample_indices(data, window)
     n_samples = int(ii.shape[0])
+    if n_samples < 1:
+        raise ValueError(f"fit: the training data has no transitions to learn from "
+                         f"({data.n_traj} trajectories × {data.n_times} times); expected at "
+                         f"least 2 times per trajectory")
     full_batch = batch_size >= n_samples
     B = n_samples if full_batch else int(batch_size)
 
@@ -284,11 +293,11 @@ def fit(
             if bad:
                 break
             if math.isfinite(train):
-                if best_train < math.inf and train > divergence * best_train:
+                if _diverged(train, best_train, divergence):
                     stopped = "divergence"
-                    message = (f"stopped at step {done}: training loss {train:.3g} exceeds "
-                               f"{divergence:g} × the best {best_train:.3g}; reverted to the "
-                               f"best parameters")
+                    message = (f"stopped at step {done}: training loss {train:.3g} rose above "
+                               f"the best {best_train:.3g} by more than {divergence:g} − 1 "
+                               f"times its size; reverted to the best parameters")
                     break
                 best_train = min(best_train, train)
             score = val if val_eval is not None else train
@@ -319,6 +328,32 @@ def fit(
     return FitResult(model=best_model, last_model=last_model, history=history,
                      best_step=best[2], best_val_loss=best[0], stopped=stopped,
                      message=message, train_time=train_time, steps_done=done)
+
+
+def _check_fit_inputs(model, data: Dataset, val_data, batch_size, lr) -> None:
+    """Named errors for what would otherwise fail deep inside JAX (``dot_general``)
+    or train silently on nothing: model/data dimensions, empty data, the
+    batch size and a non-finite learning rate."""
+    n = getattr(model, "state_dim", None)
+    for what, d in (("training", data), ("validation", val_data)):
+        if d is None:
+            continue
+        if d.n_traj < 1:
+            raise ValueError(f"fit: the {what} data is empty (0 trajectories)")
+        if n is not None and d.state_dim != n:
+            raise ValueError(f"fit: the model has state_dim = {n} but the {what} data has "
+                             f"{d.state_dim} state components")
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int | np.integer) \
+            or batch_size < 1:
+        raise ValueError(f"batch_size must be an integer ≥ 1, got {batch_size!r}")
+    if not callable(lr) and not (math.isfinite(float(lr)) and float(lr) > 0):
+        raise ValueError(f"lr must be a finite number > 0 (or a schedule), got {lr!r}")
+
+
+def _diverged(train: float, best: float, divergence: float) -> bool:
+    """Whether ``train`` rose above ``best`` by more than ``(divergence − 1)|best|``
+    (scale-free and right for negative losses, unlike ``train > divergence · best``)."""
+    return best < math.inf and train - best > (divergence - 1) * abs(best)
 
 
 def _check_needs(loss: Loss, data: Dataset, what: str):
@@ -395,35 +430,150 @@ def save(directory: str | os.PathLike, model: eqx.Module, *, config: dict | None
     """Write a checkpoint folder: ``model.eqx`` (the leaves, by
     ``eqx.tree_serialise_leaves``) and ``config.json`` (``model.class``,
     ``model.kwargs``, ``dtype``, the leaves' byte size and SHA-256, plus
-    ``config`` under ``"run"``). Both files are replaced atomically."""
+    ``config`` under ``"run"``).
+
+    The pair is replaced as one unit: both files are written in full to
+    temporaries first, the new config is kept as ``config.json.pending`` while
+    the two renames run (with Ctrl-C deferred), so an interrupt or a crash at
+    any point leaves a pair that :func:`load` reads (the old one, or the new
+    one through the pending config), and no temporary file behind."""
     name = type(model).__name__
     if name not in MODELS or not hasattr(model, "config"):
         raise TypeError(f"save: {name} is not one of the sphnn.nn models {sorted(MODELS)}")
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".eqx", dir=directory)
-    os.close(fd)
-    try:
-        eqx.tree_serialise_leaves(tmp, model)
-        blob = Path(tmp).read_bytes()
-        os.replace(tmp, directory / LEAVES_FILE)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    for stale in directory.glob(".*.partial-*"):  # left by a killed process
+        stale.unlink(missing_ok=True)
     from .. import __version__
 
-    cfg = {
-        "format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION,
-        "model": {"class": name, "kwargs": model.config()},
-        "dtype": _dtype_of(model), "n_params": model.n_params(),
-        "leaves": {"file": LEAVES_FILE, "bytes": len(blob),
-                   "sha256": hashlib.sha256(blob).hexdigest()},
-        "sphnn_version": __version__,
-    }
-    if config:
-        cfg["run"] = config
-    _write_json(directory / CONFIG_FILE, cfg)
+    leaves_tmp = cfg_tmp = None
+    try:
+        fd, leaves_tmp = tempfile.mkstemp(prefix=f".{LEAVES_FILE}.partial-", dir=directory)
+        os.close(fd)
+        eqx.tree_serialise_leaves(leaves_tmp, model)
+        honour_umask(leaves_tmp)  # mkstemp makes 0600
+        blob = Path(leaves_tmp).read_bytes()
+        cfg = {
+            "format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION,
+            "model": {"class": name, "kwargs": model.config()},
+            "dtype": _dtype_of(model), "n_params": model.n_params(),
+            "leaves": {"file": LEAVES_FILE, "bytes": len(blob),
+                       "sha256": hashlib.sha256(blob).hexdigest()},
+            "sphnn_version": __version__,
+        }
+        if config:
+            cfg["run"] = config
+        fd, cfg_tmp = tempfile.mkstemp(prefix=f".{CONFIG_FILE}.partial-", dir=directory)
+        honour_umask(cfg_tmp)
+        with os.fdopen(fd, "w") as f:
+            json.dump(cfg, f, indent=2, default=_json_default)
+            f.flush()
+            os.fsync(f.fileno())
+        with _interrupts_deferred():
+            pending = directory / PENDING_FILE
+            os.replace(cfg_tmp, pending)
+            cfg_tmp = None
+            os.replace(leaves_tmp, directory / LEAVES_FILE)
+            leaves_tmp = None
+            os.replace(pending, directory / CONFIG_FILE)
+    finally:
+        for tmp in (leaves_tmp, cfg_tmp):
+            if tmp is not None and os.path.exists(tmp):
+                os.remove(tmp)
     return directory
+
+
+PENDING_FILE = CONFIG_FILE + ".pending"
+
+
+class _interrupts_deferred:
+    """Hold back SIGINT (Ctrl-C) for the few renames that commit a checkpoint,
+    then deliver it; a no-op outside the main thread."""
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        self._old = None
+        self._hit = False
+        if threading.current_thread() is threading.main_thread():
+            def hold(signum, frame):
+                self._hit = True
+
+            self._old = signal.signal(signal.SIGINT, hold)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+            if self._hit:
+                raise KeyboardInterrupt
+        return False
+
+
+# Bounds of the integer constructor arguments a checkpoint may ask for: a
+# crafted config.json (width = 10⁹, or −3) is refused before anything is built.
+_INT_LIMITS = {"state_dim": (1, 1 << 20), "width": (1, 1 << 16), "depth": (0, 64),
+               "force_width": (1, 1 << 16), "force_depth": (0, 64), "noise_dim": (1, 1 << 20)}
+
+
+def _check_kwargs(cfg_path, cls_name, kwargs) -> None:
+    import inspect
+
+    if not isinstance(kwargs, dict):
+        raise CheckpointError(f"{cfg_path}: model.kwargs must be a JSON object, got "
+                              f"{type(kwargs).__name__}")
+    params = inspect.signature(MODELS[cls_name]).parameters
+    unknown = sorted(set(kwargs) - set(params) - {"key"})
+    if unknown or "key" in kwargs:
+        raise CheckpointError(f"{cfg_path}: {cls_name} takes no argument(s) "
+                              f"{unknown or ['key']}; expected some of "
+                              f"{sorted(set(params) - {'key'})}")
+    for k, v in kwargs.items():
+        if k in _INT_LIMITS and v is not None:
+            lo, hi = _INT_LIMITS[k]
+            if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+                raise CheckpointError(f"{cfg_path}: model.kwargs.{k} must be an integer in "
+                                      f"[{lo}, {hi}], got {v!r}")
+        elif isinstance(v, float) and not math.isfinite(v):
+            raise CheckpointError(f"{cfg_path}: model.kwargs.{k} must be finite, got {v}")
+
+
+def _leaves_path(directory: Path, cfg_path, leaves) -> Path:
+    """``leaves.file``, confined to the checkpoint folder (a plain file name)."""
+    name = leaves.get("file", LEAVES_FILE) if isinstance(leaves, dict) else None
+    if not isinstance(name, str) or not name or Path(name).name != name or name in (".", ".."):
+        raise CheckpointError(f"{cfg_path}: leaves.file must be a file name inside the "
+                              f"checkpoint folder, got {name!r}")
+    return directory / name
+
+
+def _read_config(directory: Path):
+    """The config of a checkpoint: ``config.json``, or the pending one when a save
+    was interrupted after its leaves were in place (its SHA-256 tells)."""
+    cfg_path = directory / CONFIG_FILE
+    pending = directory / PENDING_FILE
+    if pending.exists():
+        try:
+            cfg = json.loads(pending.read_text())
+            leaves = cfg["leaves"]
+            blob = _leaves_path(directory, pending, leaves).read_bytes()
+            if hashlib.sha256(blob).hexdigest() == leaves.get("sha256"):
+                return pending, cfg
+        except (OSError, ValueError, KeyError, TypeError, CheckpointError):
+            pass
+    if not cfg_path.exists():
+        raise CheckpointError(f"{directory}: no {CONFIG_FILE}; not a sphnn.nn checkpoint folder")
+    try:
+        cfg = json.loads(cfg_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise CheckpointError(f"{cfg_path} is not valid JSON (corrupt?): {err}") from err
+    if not isinstance(cfg, dict):
+        raise CheckpointError(f"{cfg_path}: expected a JSON object, got "
+                              f"{type(cfg).__name__}; not a sphnn.nn checkpoint")
+    return cfg_path, cfg
 
 
 def load(directory: str | os.PathLike) -> eqx.Module:
@@ -434,30 +584,30 @@ def load(directory: str | os.PathLike) -> eqx.Module:
     differs from the config), a dtype that JAX's current precision cannot
     hold, or leaves that do not fit the skeleton the config describes."""
     directory = Path(directory)
-    cfg_path = directory / CONFIG_FILE
-    if not cfg_path.exists():
-        raise CheckpointError(f"{directory}: no {CONFIG_FILE}; not a sphnn.nn checkpoint folder")
-    try:
-        cfg = json.loads(cfg_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise CheckpointError(f"{cfg_path} is not valid JSON (corrupt?): {err}") from err
+    if directory.exists() and not directory.is_dir():
+        raise CheckpointError(f"{directory} is not a folder; expected a sphnn.nn checkpoint "
+                              f"folder (config.json + model.eqx)")
+    cfg_path, cfg = _read_config(directory)
     if cfg.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{cfg_path}: not a sphnn.nn checkpoint (format "
                               f"{cfg.get('format')!r})")
-    if cfg.get("format_version", 0) > CHECKPOINT_VERSION:
+    if not isinstance(cfg.get("format_version", 0), int) or \
+            cfg.get("format_version", 0) > CHECKPOINT_VERSION:
         raise CheckpointError(f"{cfg_path}: format version {cfg['format_version']} is newer "
                               f"than this sphnn reads ({CHECKPOINT_VERSION})")
     try:
         cls_name = cfg["model"]["class"]
-        kwargs = dict(cfg["model"]["kwargs"])
+        kwargs = cfg["model"]["kwargs"]
         leaves = cfg["leaves"]
     except (KeyError, TypeError) as err:
         raise CheckpointError(f"{cfg_path}: missing entry {err}") from err
-    if cls_name not in MODELS:
+    if not isinstance(cls_name, str) or cls_name not in MODELS:
         raise CheckpointError(f"{cfg_path}: unknown model class {cls_name!r}; "
                               f"expected one of {sorted(MODELS)}")
-    blob_path = directory / leaves.get("file", LEAVES_FILE)
-    if not blob_path.exists():
+    _check_kwargs(cfg_path, cls_name, kwargs)
+    kwargs = dict(kwargs)
+    blob_path = _leaves_path(directory, cfg_path, leaves)
+    if not blob_path.is_file():
         raise CheckpointError(f"{directory}: {blob_path.name} is missing")
     blob = blob_path.read_bytes()
     if len(blob) != leaves.get("bytes"):
@@ -474,6 +624,15 @@ def load(directory: str | os.PathLike) -> eqx.Module:
             f"{directory} holds a float64 model but JAX runs in float32; call "
             f"sphnn.enable_x64() (or set JAX_ENABLE_X64=1) before loading"
         )
+    # Before building anything: every model holds an MLP (state_dim → width, depth
+    # hidden layers), so its leaves take at least this many bytes of the file.
+    n_in, width, depth = (kwargs.get("state_dim", 2), kwargs.get("width", 64),
+                          kwargs.get("depth", 2))
+    need = 4 * (n_in * width + max(depth - 1, 0) * width * width + width if depth else n_in)
+    if need > len(blob):
+        raise CheckpointError(
+            f"{blob_path} ({len(blob)} bytes) cannot hold the {cls_name} that {cfg_path} "
+            f"describes ({need} bytes of parameters): the config does not match the leaves")
     try:
         skeleton = MODELS[cls_name](**kwargs)
     except (TypeError, ValueError) as err:
@@ -493,10 +652,15 @@ def load(directory: str | os.PathLike) -> eqx.Module:
 
 def _write_json(path: Path, obj) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".json", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=2, default=_json_default)
-    os.replace(tmp, path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.partial-", dir=path.parent)
+    honour_umask(tmp)  # mkstemp makes 0600
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=2, default=_json_default)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
 
 
 def _json_default(obj):

@@ -2,13 +2,22 @@
 
 from .base import AbstractScheme
 from .collocation import Gauss, Gauss1, Gauss2, Gauss3, Midpoint
+from .constrained import (
+    ConstrainedGauss2,
+    ConstrainedGauss3,
+    ConstrainedMidpoint,
+    constrained_scheme,  # noqa: F401
+)
 from .discrete_gradient import DiscreteGradient
-from .explicit import EulerMaruyama, Heun, Milstein
+from .explicit import RK4, EulerMaruyama, Heun, Milstein
 
 SCHEMES: dict[str, type[AbstractScheme]] = {
     cls.name: cls
-    for cls in (EulerMaruyama, Heun, Milstein, Midpoint, Gauss1, Gauss2, Gauss3, DiscreteGradient)
+    for cls in (EulerMaruyama, Heun, Milstein, RK4, Midpoint, Gauss1, Gauss2, Gauss3,
+                DiscreteGradient)
 }
+# the constrained (DAE) counterparts of the collocation schemes
+SCHEMES.update({c.name: c for c in (ConstrainedMidpoint, ConstrainedGauss2, ConstrainedGauss3)})
 
 
 def get_scheme(scheme: str | AbstractScheme) -> AbstractScheme:
@@ -21,4 +30,4 @@ def get_scheme(scheme: str | AbstractScheme) -> AbstractScheme:
 
 
 __all__ = ["AbstractScheme", "DiscreteGradient", "EulerMaruyama", "Gauss", "Gauss1", "Gauss2",
-           "Gauss3", "Heun", "Midpoint", "Milstein", "SCHEMES", "get_scheme"]
+           "Gauss3", "Heun", "Midpoint", "Milstein", "RK4", "SCHEMES", "get_scheme"]

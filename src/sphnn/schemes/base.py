@@ -2,7 +2,7 @@
 
 A scheme is a small immutable object that *declares* what it is (its strong
 and weak order, the calculus it converges to, what it preserves) and offers one
-pure ``step``; :func:`sphnn.simulate` is the only driver loop.
+pure ``step``; :func:`sphnn.solve` is the only driver loop.
 """
 
 from __future__ import annotations
@@ -25,7 +25,10 @@ class AbstractScheme(eqx.Module):
     ``"injected"``, ``"noise"``, and ``"supplied_noise"`` with control
     drivers; see :mod:`sphnn.schemes.collocation`); an explicit scheme
     returns ``{}``. ``control(t, x)`` is the
-    input (the system's default input when the simulation is given none).
+    input feedback (the system's default input when the simulation is given
+    none); a scheme evaluates it where its stages need it, and passes the
+    feedback itself to ``system.drift`` when the Itô correction must include
+    its derivative.
     """
 
     name: ClassVar[str]
@@ -34,6 +37,7 @@ class AbstractScheme(eqx.Module):
     calculus: ClassVar[str]  # "ito" or "stratonovich": the SDE it converges to
     preserves: ClassVar[str] = "nothing in particular"
     implicit: ClassVar[bool] = False
+    deterministic_only: ClassVar[bool] = False
 
     def step(self, system, t, h, x, dW, control: Control):
         raise NotImplementedError

@@ -36,7 +36,8 @@ Euler predictor ``Z_i = c_i (h f(x) + B(x) ΔW)``, with the Cauchy criterion
 ``|ΔZ| ≤ atol + rtol |Z|`` and ``|F(Z)| ≤ atol`` (defaults ``1e-12`` in float64,
 ``1e-5`` in float32). Failure to converge within ``max_steps`` is reported as
 ``aux["converged"] = False``, which :func:`sphnn.simulate` turns into an error
-naming the step, time and path. The Newton matrix is dense (``s n × s n``, built
+naming the step, time and path (``sphnn.solve`` returns it as the path's
+status). The Newton matrix is dense (``s n × s n``, built
 by forward-mode autodiff), which is right for ``n`` up to a few hundred; for
 larger systems pass a matrix-free ``linear_solver`` (e.g. ``lineax.GMRES``).
 """
@@ -104,10 +105,22 @@ def control_port_noise(system, x, u, dWc):
 
 
 def newton_solve(scheme, F, y0, args):
-    """Solve ``F(y, args) = 0`` by :class:`optimistix.Newton` with the scheme's
-    tolerance; returns ``(y, converged)``."""
+    """Solve ``F(y, args) = 0`` with the scheme's iteration and tolerance;
+    returns ``(y, converged)``.
+
+    ``iteration="newton"``: :class:`optimistix.Newton`, differentiated by the
+    implicit function theorem (``optimistix.ImplicitAdjoint``: one linear solve
+    with the transposed Newton matrix per step of the reverse pass, never an
+    unrolled iteration). ``"fixed_point"``: ``max_steps`` Picard iterations
+    ``y ← y − F(y)`` (the stage map ``Z ← A K(Z)``), differentiated through the
+    iterations; it converges when ``h·Lip(f)`` is small (a contraction), and
+    ``converged`` reports whether ``|F(y)| ≤ atol`` at the end."""
     tol_r = scheme.rtol if scheme.rtol is not None else default_tolerance(y0.dtype)
     tol_a = scheme.atol if scheme.atol is not None else default_tolerance(y0.dtype)
+    if scheme.iteration == "fixed_point":
+        y, _ = jax.lax.scan(lambda y, _: (y - F(y, args), None), y0, None,
+                            length=scheme.max_steps)
+        return y, jnp.max(jnp.abs(F(y, args))) <= tol_a + tol_r * jnp.max(jnp.abs(y))
     solver = optx.Newton(rtol=tol_r, atol=tol_a, linear_solver=scheme.linear_solver)
     sol = optx.root_find(F, solver, y0, args, max_steps=scheme.max_steps, throw=False)
     return sol.value, sol.result == optx.RESULTS.successful
@@ -120,12 +133,19 @@ class AbstractImplicitScheme(AbstractScheme):
     in float64, 1e-5 in float32). ``max_steps``: Newton iterations before the
     step is declared non-convergent. ``linear_solver``: the lineax solver of the
     Newton systems (dense LU by default; e.g. ``lineax.GMRES(rtol, atol)`` for a
-    matrix-free solve of large systems)."""
+    matrix-free solve of large systems). ``iteration``: ``"newton"`` (default)
+    or ``"fixed_point"`` (see :func:`newton_solve`)."""
 
     rtol: float | None = None
     atol: float | None = None
     max_steps: int = eqx.field(default=40, static=True)
     linear_solver: lx.AbstractLinearSolver = lx.LU()
+    iteration: str = eqx.field(default="newton", static=True)
+
+    def __check_init__(self):
+        if self.iteration not in ("newton", "fixed_point"):
+            raise ValueError(
+                f"iteration must be 'newton' or 'fixed_point', got {self.iteration!r}")
 
     calculus: ClassVar[str] = "stratonovich"
     implicit: ClassVar[bool] = True
@@ -150,6 +170,7 @@ class Gauss(AbstractImplicitScheme):
     )
 
     def __check_init__(self):
+        super().__check_init__()
         if self.stages not in TABLEAUX:
             raise ValueError(f"Gauss collocation has 1, 2 or 3 stages, got {self.stages}")
 

@@ -1,9 +1,9 @@
-"""Explicit schemes: Euler–Maruyama, stochastic Heun, Milstein.
+"""Explicit schemes: Euler–Maruyama, stochastic Heun, Milstein, and RK4 for ODEs.
 
 They are written here, not taken from Diffrax, although Diffrax's fastest
 setting (one batched solve, ``UnsafeBrownianPath``) runs within 4 % of our
 loop (``docs/benchmarks.md``; vmapped Diffrax is 1.4× slower, with a
-``VirtualBrownianTree`` 4–10×): the one driver loop of :func:`sphnn.simulate`
+``VirtualBrownianTree`` 4–10×): the one driver loop (:func:`sphnn.solve`)
 also returns the increments it drew (the energy ledger's martingale term),
 the implicit schemes' exact energy balance, and the first non-finite or
 non-converged step per path, none of which Diffrax reports; and the port
@@ -34,8 +34,10 @@ class EulerMaruyama(AbstractScheme):
     calculus: ClassVar[str] = "ito"
 
     def step(self, system, t, h, x, dW, control):
+        # The feedback itself goes to drift(): its ∂u/∂x enters the Itô
+        # correction of the control columns (Stratonovich SDE with G(x)u(x)).
         u = control(t, x)
-        return x + system.drift(t, x, u) * h + system.noise_increment(t, x, dW, u), {}
+        return x + system.drift(t, x, control) * h + system.noise_increment(t, x, dW, u), {}
 
 
 class Heun(AbstractScheme):
@@ -81,11 +83,35 @@ class Milstein(AbstractScheme):
     calculus: ClassVar[str] = "ito"
 
     def step(self, system, t, h, x, dW, control):
-        u = control(t, x)
-        noise = lambda z: system.noise_increment(t, z, dW, u)
+        noise = lambda z: system.noise_increment(t, z, dW, control)
         g, dg = jax.jvp(noise, (x,), (noise(x),))
-        x_next = x + system.drift(t, x, u) * h + g
-        if system.has_state_dependent_noise:
+        x_next = x + system.drift(t, x, control) * h + g
+        if system.has_state_dependent_noise or system.control_noise:
             every = np.ones(system.noise_dim, bool)
-            x_next = x_next + 0.5 * dg - drift_correction(system, t, x, u, every) * h
+            x_next = x_next + 0.5 * dg - drift_correction(system, t, x, control, every) * h
         return x_next, {}
+
+
+class RK4(AbstractScheme):
+    """The classical Runge–Kutta method for the noise-free case::
+
+        k₁ = b(t, x),  k₂ = b(t + h/2, x + h k₁/2),  k₃ = b(t + h/2, x + h k₂/2),
+        k₄ = b(t + h, x + h k₃),   x' = x + h (k₁ + 2k₂ + 2k₃ + k₄)/6
+
+    with ``b`` the (Itô) drift. Deterministic order 4. It is an ODE method: a
+    stochastic system is refused by :func:`sphnn.solve` (use
+    ``system.noise_free()`` for the flow of its drift)."""
+
+    name: ClassVar[str] = "rk4"
+    strong_order: ClassVar[float] = 4.0
+    weak_order: ClassVar[float] = 4.0
+    calculus: ClassVar[str] = "ode"
+    deterministic_only: ClassVar[bool] = True
+
+    def step(self, system, t, h, x, dW, control):
+        b = lambda s, z: system.drift(s, z, control)
+        k1 = b(t, x)
+        k2 = b(t + h / 2, x + h / 2 * k1)
+        k3 = b(t + h / 2, x + h / 2 * k2)
+        k4 = b(t + h, x + h * k3)
+        return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), {}

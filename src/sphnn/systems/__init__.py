@@ -13,8 +13,12 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 
 from .agents_ring import agents_ring, agents_ring_initial
+from .ball_and_beam import ball_and_beam, ball_and_beam_initial
+from .cartesian_pendulum import cartesian_pendulum, cartesian_pendulum_initial
+from .circuits import Circuit, rc_ladder, series_rlc, series_rlc_explicit
 from .duffing import duffing
 from .mass_spring import mass_spring
+from .pendulum import pendulum
 from .robot_arm import arm_geometry, robot_arm
 from .stochastic_rotation import stochastic_rotation
 
@@ -41,11 +45,26 @@ REGISTRY: dict[str, SystemEntry] = {
                            "H = p²/2 + αq²/2 + βq⁴/4, forcing γ sin ωt (chaotic=true variant)"),
     "robot_arm": SystemEntry(robot_arm, _arm_initial,
                              "planar serial arm, H = ½pᵀM(q)⁻¹p + V(q), joint torques"),
+    "pendulum": SystemEntry(pendulum, lambda **_: jnp.array([1.0, 0.0]),
+                            "H = p²/2ml² + mgl(1 − cos q), R = diag(0, c), noise σ on p"),
+    "ball_and_beam": SystemEntry(ball_and_beam, ball_and_beam_initial,
+                                 "ball on a beam (Hauser–Sastry–Kokotović), torque input, "
+                                 "noise on p"),
     "agents_ring": SystemEntry(agents_ring, agents_ring_initial,
                                "N agents on a ring, matrix-free J, R, Σ (paper §4.3)"),
     "stochastic_rotation": SystemEntry(stochastic_rotation, lambda **_: jnp.array([1.0, 0.0]),
                                        "dX = JX dt + cJX∘dW, coisotropic multiplicative noise"),
 }
+# constrained (DAE) systems: integrate with the constrained schemes or .reduce() them
+REGISTRY.update({
+    "cartesian_pendulum": SystemEntry(
+        cartesian_pendulum, cartesian_pendulum_initial,
+        "pendulum in Cartesian (q, p) ∈ R⁴, rod |q| = ℓ by a multiplier (constrained)"),
+    "series_rlc": SystemEntry(series_rlc, lambda **_: jnp.array([1.0, 0.0]),
+                              "series RLC netlist + Kirchhoff laws, Johnson noise (constrained)"),
+    "rc_ladder": SystemEntry(rc_ladder, lambda N=10, **_: jnp.zeros((int(N),)),
+                             "noisy RC ladder, N capacitors, equipartition (constrained)"),
+})
 
 
 def _entry(name: str) -> SystemEntry:
@@ -84,6 +103,9 @@ def initial_state(name: str, **params):
 
 
 __all__ = [
-    "REGISTRY", "agents_ring", "agents_ring_initial", "arm_geometry", "duffing", "get",
-    "initial_state", "mass_spring", "parameters", "robot_arm", "stochastic_rotation",
+    "REGISTRY", "agents_ring", "agents_ring_initial", "arm_geometry", "ball_and_beam",
+    "ball_and_beam_initial", "duffing", "get",
+    "initial_state", "mass_spring", "parameters", "pendulum", "robot_arm", "stochastic_rotation",
 ]
+__all__ += ["Circuit", "cartesian_pendulum", "cartesian_pendulum_initial", "rc_ladder",
+            "series_rlc", "series_rlc_explicit"]

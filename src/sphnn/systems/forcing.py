@@ -8,6 +8,7 @@ expression is parsed, never passed to ``eval``.
 from __future__ import annotations
 
 import ast
+import math
 import operator
 from collections.abc import Callable
 
@@ -21,12 +22,73 @@ _BINARY = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
 _UNARY = {ast.USub: operator.neg, ast.UAdd: operator.pos}
 
 
+MAX_LENGTH = 500  # characters of an expression
+MAX_NODES = 200  # nodes of its syntax tree
+MAX_EXPONENT = 64.0  # |b| of a constant exponent in a ** b
+MAX_CONSTANT = 1e300
+
+_FLOAT_FUNCTIONS = {"sin": math.sin, "cos": math.cos, "exp": math.exp, "tanh": math.tanh,
+                    "sqrt": math.sqrt, "abs": abs}
+
+
+def _fold(node, expr):
+    """The float value of a sub-expression without ``t`` (``None`` if it has ``t``),
+    computed in bounded float arithmetic: never Python's unbounded integers."""
+    try:
+        if isinstance(node, ast.Constant):
+            value = float(node.value)
+        elif isinstance(node, ast.Name):
+            if node.id == "t":
+                return None
+            value = float(_CONSTANTS[node.id])
+        elif isinstance(node, ast.UnaryOp):
+            v = _fold(node.operand, expr)
+            if v is None:
+                return None
+            value = _UNARY[type(node.op)](v)
+        elif isinstance(node, ast.Call):
+            v = _fold(node.args[0], expr)
+            if v is None:
+                return None
+            value = float(_FLOAT_FUNCTIONS[node.func.id](v))
+        else:
+            a, b = _fold(node.left, expr), _fold(node.right, expr)
+            if isinstance(node.op, ast.Pow) and b is not None and abs(b) > MAX_EXPONENT:
+                raise ValueError(f"forcing: exponent {b:g} in {expr!r} is too large; "
+                                 f"expected |exponent| ≤ {MAX_EXPONENT:g}")
+            if a is None or b is None:
+                return None
+            value = float(_BINARY[type(node.op)](a, b))
+    except (OverflowError, ZeroDivisionError, ValueError, TypeError) as err:
+        if isinstance(err, ValueError) and str(err).startswith("forcing:"):
+            raise
+        raise ValueError(f"forcing: {ast.unparse(node)!r} in {expr!r} has no finite value "
+                         f"({err})") from None
+    if not math.isfinite(value) or abs(value) > MAX_CONSTANT:
+        raise ValueError(f"forcing: {ast.unparse(node)!r} in {expr!r} is not a finite number "
+                         f"below {MAX_CONSTANT:g}")
+    return value
+
+
 def parse_forcing(expr: str) -> Callable:
-    """Compile ``expr`` (a function of ``t``) into ``f(t) -> scalar``."""
+    """Compile ``expr`` (a function of ``t``) into ``f(t) -> scalar``.
+
+    Bounded: at most ``MAX_LENGTH`` characters and ``MAX_NODES`` syntax nodes,
+    float arithmetic only, constant exponents ``|b| ≤ MAX_EXPONENT`` and
+    finite constants (``9**9**9`` is refused at once, not computed)."""
+    if not isinstance(expr, str):
+        raise ValueError(f"forcing must be an expression in t (text), got {type(expr).__name__}")
+    if len(expr) > MAX_LENGTH:
+        raise ValueError(f"forcing: the expression has {len(expr)} characters; expected at "
+                         f"most {MAX_LENGTH}")
     try:
         tree = ast.parse(expr, mode="eval")
-    except SyntaxError as err:
+    except (SyntaxError, ValueError, RecursionError, MemoryError) as err:
         raise ValueError(f"forcing: cannot parse {expr!r} as an expression in t") from err
+    n_nodes = sum(1 for _ in ast.walk(tree))
+    if n_nodes > MAX_NODES:
+        raise ValueError(f"forcing: the expression has {n_nodes} terms; expected at most "
+                         f"{MAX_NODES}")
 
     def check(node):
         if isinstance(node, ast.Expression):
@@ -41,7 +103,8 @@ def parse_forcing(expr: str) -> Callable:
             check(node.args[0])
         elif isinstance(node, ast.Name) and (node.id == "t" or node.id in _CONSTANTS):
             pass
-        elif isinstance(node, ast.Constant) and isinstance(node.value, int | float):
+        elif isinstance(node, ast.Constant) and isinstance(node.value, int | float) \
+                and not isinstance(node.value, bool):
             pass
         else:
             raise ValueError(
@@ -50,6 +113,7 @@ def parse_forcing(expr: str) -> Callable:
             )
 
     check(tree)
+    _fold(tree.body, expr)
 
     def evaluate(node, t):
         if isinstance(node, ast.Expression):
@@ -62,7 +126,7 @@ def parse_forcing(expr: str) -> Callable:
             return _FUNCTIONS[node.func.id](evaluate(node.args[0], t))
         if isinstance(node, ast.Name):
             return t if node.id == "t" else _CONSTANTS[node.id]
-        return node.value
+        return float(node.value)
 
     return lambda t: evaluate(tree, t) + 0.0 * t
 

@@ -1,0 +1,566 @@
+"""``solve``: the one pure, differentiable driver loop of every scheme.
+
+Paths are advanced together (``vmap`` of the scheme's pure ``step`` over paths,
+``lax.scan`` over steps); the Brownian increments of step ``k`` are drawn
+inside the loop from ``fold_in(key, k)``, so memory grows with the saved states
+only. :func:`solve` returns arrays (a :class:`Solution`), never raises on what
+happens inside the loop (a per-path status says it) and runs under ``jit``,
+``vmap`` and ``grad``; :func:`sphnn.simulate` is its eager wrapper (errors,
+progress bar, :class:`sphnn.Trajectory`).
+
+Gradients. ``adjoint="checkpointed"`` (the default) is a reverse pass of our
+own: the carries at the starts of about ``√steps`` blocks are stored, each
+block is recomputed from its first carry on the way back and every step is
+differentiated by ``eqx.filter_vjp`` (Griewank's two-level checkpointing; the
+idea of Diffrax's ``RecursiveCheckpointAdjoint``), in both loops (over saved
+intervals, and over the steps inside one): ``O(√steps)`` carries for one extra
+forward evaluation, and 3–6× faster than JAX's transpose of the whole scan,
+which stacks the residuals of every operation of every step.
+``adjoint="recursive"`` nests ``jax.checkpoint`` blocks ``⌈log₈ steps⌉`` deep:
+``O(log steps)`` carries for one extra forward evaluation per level (for very
+long runs).
+``adjoint="direct"`` stores every step (JAX's own transpose of the scan).
+Forward mode (``jax.jvp``, ``jax.jacfwd``) goes through ``"direct"`` and
+``"recursive"``; the default's custom reverse pass is reverse mode only.
+The implicit schemes' stage equations are differentiated by the implicit
+function theorem (Optimistix's ``ImplicitAdjoint``): one transposed linear
+solve per step, the Newton iterations are never unrolled.
+
+Why our own loop and not ``diffrax.diffeqsolve``: Diffrax's fastest fixed-step
+configuration runs within a few per cent of this loop, but it returns neither
+the increments it drew (the energy ledger's martingale term) nor the implicit
+schemes' discrete energy balance nor a per-path report of the first
+non-finite or non-converged step, and has no port-Hamiltonian schemes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int, PRNGKeyArray
+
+from .calculus import correlation_factor
+from .schemes import AbstractScheme, get_scheme
+from .schemes.brownian import increments as brownian_increments
+
+#: ``Solution.status`` codes.
+OK, NONFINITE, NOT_CONVERGED = 0, 1, 2
+ADJOINTS = ("checkpointed", "recursive", "direct")
+
+
+class Solution(eqx.Module):
+    """What :func:`solve` returns: arrays only (a pytree).
+
+    ``t (T,)`` saved times; ``x (P, T, n)`` saved states; ``u, y (P, T, m)``
+    input and output ``y = Gᵀ∇H`` at the saved times (``None`` without a port;
+    with ``control_period`` the held input); ``dW (P, T−1, M)`` the Brownian
+    increments summed over each saved interval (``None`` when not kept);
+    ``balance``: the implicit schemes' discrete energy balance terms summed over
+    each saved interval, ``{name: (P, T−1)}`` (``None`` for explicit schemes);
+    ``status (P,)``: 0 ok, 1 a state became NaN/Inf, 2 an implicit solve did not
+    converge; ``first_bad_step (P,)``: the step where that first happened (−1
+    when ok). After a failure the path goes on from the bad state, so only the
+    times before ``first_bad_step`` are meaningful."""
+
+    t: Float[Array, " T"]
+    x: Float[Array, "P T n"]
+    u: Float[Array, "P T m"] | None
+    y: Float[Array, "P T m"] | None
+    dW: Float[Array, "P Tm1 M"] | None
+    balance: dict | None
+    status: Int[Array, " P"]
+    first_bad_step: Int[Array, " P"]
+
+    @property
+    def ok(self) -> Array:
+        """``(P,)`` booleans: the path finished without a failure."""
+        return self.status == OK
+
+
+def solve(
+    system,
+    x0: Float[Array, " n"] | Float[Array, "P n"],
+    t1: float,
+    dt: float,
+    *,
+    key: PRNGKeyArray | None = None,
+    n_paths: int | None = None,
+    scheme: str | AbstractScheme = "euler_maruyama",
+    control: Callable | None = None,
+    control_period: float | None = None,
+    save_every: int = 1,
+    t0: float = 0.0,
+    increments: Float[Array, "P steps M"] | None = None,
+    keep_increments: bool = True,
+    truncate_increments: bool | float = False,
+    adjoint: str = "checkpointed",
+    steps: int | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> Solution:
+    """Integrate ``n_paths`` paths of ``system`` on ``[t0, t1]`` with step ``dt``.
+
+    Pure and differentiable: call it inside ``jax.jit``, ``jax.vmap`` and
+    ``jax.grad`` (with respect to the system's parameters, a controller's
+    parameters, ``x0`` or a model's weights: they are all pytree leaves).
+
+    **Arguments** (as :func:`sphnn.simulate`):
+
+    - ``system``: a :class:`sphnn.PHS` (a learned model: ``model.as_system()``).
+    - ``x0``: initial state ``(n,)`` (shared by all paths) or ``(P, n)``.
+    - ``key``: ``jax.random`` key of the Brownian increments (required for a
+      stochastic system unless ``increments`` are given).
+    - ``scheme``: a name of :data:`sphnn.schemes.SCHEMES` or a scheme object.
+    - ``control``: input feedback ``u(t, x) -> (m,)`` (an ``eqx.Module`` with
+      parameters is differentiated through); the system's default input
+      otherwise. With control drivers (``ε_C > 0``) every scheme converges to
+      the Stratonovich SDE whose control column is ``G(x) u(t, x)``.
+    - ``control_period``: sampled-data (digital) control: ``u`` is evaluated at
+      ``t0, t0 + Δ, …`` and held constant in between (zero-order hold); ``Δ``
+      must be a multiple of ``dt``.
+    - ``save_every``: keep every ``save_every``-th state.
+    - ``increments``: given Brownian increments ``(P, steps, M)``.
+    - ``keep_increments``: return the increments summed per saved interval.
+    - ``truncate_increments``: clip to ``|ΔW| ≤ √(2k|ln h|)√h`` (``True``: k = 2).
+    - ``adjoint``: ``"checkpointed"`` (``O(√steps)`` memory in reverse mode),
+      ``"recursive"`` (``O(log steps)``) or ``"direct"`` (module docstring).
+    - ``steps``: the number of steps, needed only when ``t0``, ``t1`` or ``dt``
+      are traced (inside ``jit``); then ``t1`` is ignored.
+    - ``progress``: a host function called with the number of steps done
+      (about 50 times a run); used by :func:`sphnn.simulate`'s progress bar.
+
+    **Returns** a :class:`Solution`.
+    """
+    scheme = get_scheme(scheme)
+    if adjoint not in ADJOINTS:
+        raise ValueError(f"adjoint must be one of {ADJOINTS}, got {adjoint!r}")
+    n = system.state_dim
+    M = system.noise_dim
+    if scheme.deterministic_only and M:
+        raise ValueError(f"scheme {scheme.name!r} is an ODE method but the system is "
+                         f"stochastic ({M} Brownian columns); use system.noise_free() for "
+                         "the flow of its drift, or an SDE scheme")
+    x0 = jnp.asarray(x0)
+    if not jnp.issubdtype(x0.dtype, jnp.floating):
+        x0 = x0.astype(float)
+    if x0.ndim == 1:
+        if x0.shape[0] != n:
+            raise ValueError(f"x0 must have {n} components (state_dim), got shape {x0.shape}")
+        P = 1 if n_paths is None else _count("n_paths", n_paths)
+        x0 = jnp.broadcast_to(x0, (P, n))
+    elif x0.ndim == 2:
+        if x0.shape[1] != n or (n_paths is not None and x0.shape[0] != n_paths):
+            raise ValueError(
+                f"x0 must have shape (n_paths, {n}), got {x0.shape} with n_paths={n_paths}")
+        P = x0.shape[0]
+    else:
+        raise ValueError(f"x0 must have shape ({n},) or (n_paths, {n}), got {x0.shape}")
+    dtype = x0.dtype
+    n_steps = _n_steps(t0, t1, dt, steps, dtype)
+    save_every = _count("save_every", save_every)
+    if n_steps % save_every:
+        raise ValueError(f"save_every must divide the number of steps {n_steps}, got {save_every}")
+    hold = None
+    if control_period is not None:
+        hold = _hold_steps(control_period, dt)
+    if increments is not None:
+        increments = jnp.asarray(increments, dtype=dtype)
+        if increments.shape != (P, n_steps, M):
+            raise ValueError(
+                f"increments must have shape (paths, steps, M) = {(P, n_steps, M)}, "
+                f"got {increments.shape}")
+    elif M and key is None:
+        raise ValueError("key is required: the system is stochastic (pass jax.random.key(seed))")
+    if key is None:
+        key = jax.random.key(0)
+    truncate = None
+    if truncate_increments:
+        truncate = 2.0 if truncate_increments is True else float(truncate_increments)
+    u_fn = input_function(system, control)
+    return _solve(scheme, system, u_fn, x0, jnp.asarray(t0, dtype), jnp.asarray(dt, dtype), key,
+                  correlation_factor(system), increments, n_steps // save_every, save_every,
+                  hold, truncate, keep_increments and M > 0, adjoint, progress)
+
+
+def input_function(system, control: Callable | None) -> Callable:
+    """The input ``u(t, x) -> (m,)`` a run uses: ``control`` reshaped to the
+    port, or the system's default input."""
+    if control is None:
+        return system.default_input
+    m = system.input_dim
+    if m == 0:
+        raise ValueError("control given, but the system has no input port G")
+    if not callable(control):
+        raise ValueError(f"control must be a callable u(t, x), got {type(control).__name__}")
+    return _Feedback(control, m)
+
+
+class _Feedback(eqx.Module):
+    # A module (not a closure) so that a controller's parameters stay leaves.
+    control: Callable
+    m: int = eqx.field(static=True)
+
+    def __call__(self, t, x):
+        return jnp.reshape(jnp.asarray(self.control(t, x), dtype=jnp.result_type(x)), (self.m,))
+
+
+class _Held(eqx.Module):
+    # The zero-order-hold input of one path: constant over the control period.
+    u: Array
+
+    def __call__(self, t, x):
+        return self.u
+
+
+def _count(name: str, value) -> int:
+    if isinstance(value, bool) or not float(value).is_integer() or int(value) < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def _concrete(v) -> bool:
+    return not isinstance(v, jax.core.Tracer)
+
+
+def _n_steps(t0, t1, dt, steps, dtype) -> int:
+    if steps is not None:
+        return _count("steps", steps)
+    if not all(_concrete(v) for v in (t0, t1, dt)):
+        raise ValueError("t0, t1 or dt is traced (inside jit): pass steps= as a Python int")
+    t0, t1, dt = float(t0), float(t1), float(dt)
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive finite number, got {dt}")
+    if not (math.isfinite(t0) and math.isfinite(t1)):
+        raise ValueError(f"t0 and t1 must be finite, got t0={t0}, t1={t1}")
+    steps_f = (t1 - t0) / dt
+    n = round(steps_f)
+    if n < 1 or abs(steps_f - n) > 1e-6 * max(1.0, steps_f):
+        raise ValueError(f"(t1 − t0)/dt must be a positive integer, got {steps_f:.6g}")
+    # A step below the resolution of the working dtype never moves the clock.
+    if float(np.asarray(t0 + dt, dtype)) == float(np.asarray(t0, dtype)) or \
+            float(np.asarray(dt, dtype)) == 0.0:
+        raise ValueError(f"dt = {dt:g} is below the resolution of {np.dtype(dtype).name} at "
+                         f"t0 = {t0:g}; use a larger dt or float64 (sphnn.enable_x64())")
+    return n
+
+
+def _hold_steps(period, dt) -> int:
+    if not (_concrete(period) and _concrete(dt)):
+        raise ValueError("control_period and dt must be Python numbers")
+    r = float(period) / float(dt)
+    k = round(r)
+    if k < 1 or abs(r - k) > 1e-6 * max(1.0, r):
+        raise ValueError(f"control_period must be a positive multiple of dt = {float(dt):g}, "
+                         f"got {period!r}")
+    return k
+
+
+def _levels(n: int, adjoint: str) -> int:
+    """Checkpointing depth of a loop of ``n`` steps: 0 stores every step, 2 is
+    ``√n`` blocks of ``√n``, more levels a branching of about 8 per level."""
+    if adjoint == "direct" or n < 4:
+        return 0
+    if adjoint == "checkpointed":
+        return 2
+    return max(2, math.ceil(math.log(n) / math.log(8)))
+
+
+def _outer(n: int, levels: int) -> int:
+    """Number of outer blocks ``≈ n^{1/levels}``, a divisor of ``n`` if one is near."""
+    r = n ** (1.0 / levels)
+    for d in sorted(range(max(2, int(r / 2)), int(2 * r) + 2), key=lambda d: abs(d - r)):
+        if n % d == 0 and d < n:
+            return d
+    return max(2, round(r))
+
+
+def _scan(f, init, n: int, levels: int, offset=0):
+    """``lax.scan(f, init, offset + arange(n))`` with multi-level checkpointing.
+
+    ``levels = 0``: a plain scan (every carry is stored for the reverse pass).
+    ``levels = L ≥ 2``: ``nb ≈ n^{1/L}`` blocks, each a ``jax.checkpoint`` of the
+    same construction at depth ``L − 1`` over the block's steps, so the reverse
+    pass stores about ``L · n^{1/L}`` carries for ``L − 1`` extra forward
+    evaluations (Griewank's multi-level checkpointing). Blocks that do not
+    divide ``n`` are padded with masked steps that keep the carry."""
+    if levels < 2 or n < 4:
+        return jax.lax.scan(f, init, offset + jnp.arange(n))
+    nb = _outer(n, levels)
+    B = -(-n // nb)
+    pad = nb * B != n
+
+    def g(c, k):
+        if not pad:
+            return f(c, k)
+        c2, y = f(c, jnp.minimum(k, offset + n - 1))
+        return jax.tree.map(lambda a, b: jnp.where(k < offset + n, a, b), c2, c), y
+
+    def block(c, b):
+        return _scan(g, c, B, levels - 1, offset + b * B)
+
+    c, ys = jax.lax.scan(jax.checkpoint(block), init, jnp.arange(nb))
+    return c, jax.tree.map(lambda y: y.reshape((nb * B,) + y.shape[2:])[:n], ys)
+
+
+def _add(a, b):
+    return jax.tree.map(lambda u, v: u + v, a, b)
+
+
+def _ascan_blocks(n: int) -> tuple[int, int]:
+    nb = _outer(n, 2)
+    return nb, -(-n // nb)
+
+
+@eqx.filter_custom_vjp
+def _ascan(primals, f, n):
+    """``lax.scan`` of ``f(params, carry, k)`` over ``k = offset + arange(n)``,
+    ``primals = (params, init, offset)``, with its own reverse pass: the
+    carries at the starts of ``≈ √n`` blocks are stored; on the way back each
+    block is recomputed from its first carry and every step is differentiated
+    by ``eqx.filter_vjp``, its parameter cotangents summed. Reverse memory
+    ``O(√n)`` carries; cost one extra forward pass. Measured 3–6× faster than
+    JAX's own transpose of the scan (``docs/benchmarks.md``), which stacks the
+    residuals of every operation of every step."""
+    params, init, offset = primals
+    return _ascan_forward(f, params, init, offset, n)[:2]
+
+
+def _ascan_forward(f, params, init, offset, n):
+    nb, B = _ascan_blocks(n)
+    g = _masked(f, offset, n, nb * B)
+
+    def block(c, b):
+        c2, ys = jax.lax.scan(lambda cc, i: g(params, cc, offset + b * B + i), c,
+                              jnp.arange(B))
+        return c2, (c, ys)
+
+    c, (starts, ys) = jax.lax.scan(block, init, jnp.arange(nb))
+    return c, jax.tree.map(lambda y: y.reshape((nb * B,) + y.shape[2:])[:n], ys), starts
+
+
+def _masked(f, offset, n, total):
+    if total == n:
+        return f
+
+    def g(p, c, k):
+        c2, y = f(p, c, jnp.minimum(k, offset + n - 1))
+        return jax.tree.map(lambda a, b: jnp.where(k < offset + n, a, b), c2, c), y
+
+    return g
+
+
+@_ascan.def_fwd
+def _ascan_fwd(perturbed, primals, f, n):
+    params, init, offset = primals
+    c, ys, starts = _ascan_forward(f, params, init, offset, n)
+    return (c, ys), starts
+
+
+@_ascan.def_bwd
+def _ascan_bwd(starts, grads, perturbed, primals, f, n):
+    params, init, offset = primals
+    nb, B = _ascan_blocks(n)
+    g = _masked(f, offset, n, nb * B)
+    # Symbolic-zero cotangents (None) of floating outputs become zeros, so that
+    # the reverse loop's carry keeps one structure.
+    c_shape, y_shape = eqx.filter_eval_shape(g, params, init, offset)
+    g_c = _materialise(grads[0], c_shape)
+    g_ys = _materialise(grads[1], jax.tree.map(
+        lambda y: jax.ShapeDtypeStruct((n,) + y.shape, y.dtype), y_shape))
+    pad = nb * B - n
+    g_ys = jax.tree.map(lambda y: jnp.concatenate(
+        [y, jnp.zeros((pad,) + y.shape[1:], y.dtype)]).reshape((nb, B) + y.shape[1:]), g_ys)
+    g_p0 = jax.tree.map(jnp.zeros_like, eqx.filter(params, eqx.is_inexact_array))
+
+    def back_block(carry, inp):
+        g_c, g_p = carry
+        c0, g_yb, b = inp
+        ks = offset + b * B + jnp.arange(B)
+        _, cs = jax.lax.scan(lambda c, k: (g(params, c, k)[0], c), c0, ks)
+
+        def back_step(carry, inp):
+            g_c, g_p = carry
+            c, g_y, k = inp
+            _, vjp = eqx.filter_vjp(lambda pc: g(pc[0], pc[1], k), (params, c))
+            ((dp, dc),) = vjp((g_c, g_y))
+            return (dc, _add(g_p, dp)), None
+
+        (g_c, g_p), _ = jax.lax.scan(back_step, (g_c, g_p), (cs, g_yb, ks), reverse=True)
+        return (g_c, g_p), None
+
+    (g_init, g_p), _ = jax.lax.scan(back_block, (g_c, g_p0), (starts, g_ys, jnp.arange(nb)),
+                                    reverse=True)
+    return g_p, g_init, None
+
+
+def _no_tangent(v):
+    # Integer and boolean leaves (status codes, step counters) never carry a
+    # tangent; say so, so that the custom reverse pass sees them unperturbed.
+    if eqx.is_array(v) and jnp.issubdtype(v.dtype, jnp.integer) or (
+            eqx.is_array(v) and v.dtype == jnp.bool_):
+        return jax.lax.stop_gradient(v)
+    return v
+
+
+def _materialise(ct, shapes):
+    def one(shape, c):
+        if c is None and shape is not None and jnp.issubdtype(shape.dtype, jnp.inexact):
+            return jnp.zeros(shape.shape, shape.dtype)
+        return c
+
+    return jax.tree.map(one, shapes, ct, is_leaf=lambda v: v is None)
+
+
+def _loop(adjoint: str):
+    """The scan over ``n`` steps that ``adjoint`` asks for:
+    ``loop(f, params, init, n, offset)``."""
+    def loop(f, params, init, n, offset=0):
+        if adjoint == "checkpointed" and n >= 4:
+            # A custom reverse pass differentiates its explicit inputs only: hoist
+            # what the step closes over (e.g. a Hamiltonian written as a lambda
+            # over traced parameters) into an explicit argument.
+            dyn, static = eqx.partition(params, eqx.is_array)
+            offset = jnp.asarray(offset)
+            k0 = offset + 0
+            flat = lambda d, c, k: f(eqx.combine(d, static), c, k)
+            conv, consts = jax.closure_convert(flat, dyn, init, k0)
+            step = lambda pc, c, k: conv(pc[0], c, k, *pc[1])
+            primals = jax.tree.map(_no_tangent, ((dyn, consts), init, offset))
+            return _ascan(primals, step, n)
+        return _scan(lambda c, k: f(params, c, k), init, n, _levels(n, adjoint), offset)
+
+    return loop
+
+
+@eqx.filter_jit
+def _solve(scheme, system, u_fn, x0, t0, dt, key, factor, incs, n_save, save_every, hold,
+           truncate, keep, adjoint, progress):
+    P, n = x0.shape
+    M = system.noise_dim
+    m = system.input_dim
+    dtype = x0.dtype
+    loop = _loop(adjoint)
+    # Everything traced travels in `params`, so that the custom reverse pass
+    # sees (and differentiates) it instead of closing over it.
+    params = dict(scheme=scheme, system=system, u_fn=u_fn, t0=t0, dt=dt, key=key,
+                  factor=factor, incs=incs)
+
+    def step_all(p, t, x, dW, uh):
+        def one(xi, dwi, uhi):
+            ctrl = p["u_fn"] if hold is None else _Held(uhi)
+            return p["scheme"].step(p["system"], t, p["dt"], xi, dwi, ctrl)
+
+        return jax.vmap(one)(x, dW, uh)
+
+    def u_all(p, t, x):
+        return jax.vmap(p["u_fn"], in_axes=(None, 0))(t, x)
+
+    def draw(p, k):
+        if p["incs"] is not None:
+            return jax.lax.dynamic_index_in_dim(p["incs"], k, axis=1, keepdims=False)
+        if M:
+            return brownian_increments(p["key"], k, (P, M), p["dt"], p["factor"], truncate)
+        return jnp.zeros((P, 0), dtype)
+
+    def in_effect(p, k, x, uh):
+        # The held input in effect at step k (a new sample at a sample time).
+        return jnp.where(k % hold == 0, u_all(p, p["t0"] + k * p["dt"], x), uh)
+
+    uh0 = u_all(params, t0, x0) if (hold is not None and m) else jnp.zeros((P, m), dtype)
+    dW_shape = jax.ShapeDtypeStruct((P, M), dtype)
+    aux_shapes = dict(eqx.filter_eval_shape(step_all, params, t0, x0, dW_shape, uh0)[1])
+    aux_shapes.pop("converged", None)
+
+    def one_step(p, carry, k):
+        # Increments and balance terms of an interval are summed in the carry:
+        # memory O(P·M), not O(save_every·P·M).
+        x, bad, code, uh, dw_sum, aux_sum = carry
+        t = p["t0"] + k * p["dt"]
+        if hold is not None and m:
+            uh = in_effect(p, k, x, uh)
+        dW = draw(p, k)
+        x_next, aux = step_all(p, t, x, dW, uh)
+        aux = dict(aux)
+        finite = jnp.all(jnp.isfinite(x_next), axis=-1)
+        converged = aux.pop("converged", jnp.ones((P,), bool))
+        new = (bad < 0) & ~(finite & converged)
+        bad = jnp.where(new, k.astype(bad.dtype), bad)
+        code = jnp.where(new, jnp.where(converged, NONFINITE, NOT_CONVERGED), code)
+        if keep:
+            dw_sum = dw_sum + dW
+        aux_sum = {name: aux_sum[name] + v for name, v in aux.items()}
+        return (x_next, bad, code, uh, dw_sum, aux_sum), None
+
+    def interval(p, carry, j):
+        x, bad, code, uh = carry
+        dw0 = jnp.zeros((P, M), dtype) if keep else None
+        zeros = {k: jnp.zeros(v.shape, jnp.int32 if v.dtype == bool else v.dtype)
+                 for k, v in aux_shapes.items()}
+        u_saved = in_effect(p, j * save_every, x, uh) if (hold is not None and m) else uh
+        (x, bad, code, uh, dw, aux), _ = loop(one_step, p, (x, bad, code, uh, dw0, zeros),
+                                              save_every, j * save_every)
+        if progress is not None:
+            every = max(1, n_save // 50)
+            jax.lax.cond((j + 1) % every == 0,
+                         lambda: jax.debug.callback(progress, (j + 1) * save_every),
+                         lambda: None)
+        return (x, bad, code, uh), (x, u_saved, dw, aux)
+
+    init = (x0, jnp.full((P,), -1, jnp.int32), jnp.zeros((P,), jnp.int32), uh0)
+    (x_end, bad, code, uh_end), (xs, us, dws, bals) = loop(interval, params, init, n_save)
+    xs = jnp.concatenate([x0[None], xs], axis=0).swapaxes(0, 1)  # (P, T, n)
+    ts = t0 + dt * save_every * jnp.arange(n_save + 1, dtype=dtype)
+    u = y = None
+    if m:
+        if hold is None:
+            u = jax.vmap(jax.vmap(u_fn), in_axes=(None, 0))(ts, xs)
+        else:
+            last = in_effect(params, n_save * save_every, x_end, uh_end)
+            u = jnp.concatenate([us, last[None]], axis=0).swapaxes(0, 1)
+        y = jax.vmap(jax.vmap(system.output), in_axes=(None, 0))(ts, xs)
+    dW = dws.swapaxes(0, 1) if keep else None
+    balance = {k: v.T for k, v in bals.items()} if bals else None
+    return Solution(t=ts, x=xs, u=u, y=y, dW=dW, balance=balance, status=code,
+                    first_bad_step=bad)
+
+
+def solve_adaptive(
+    system,
+    x0: Float[Array, "P n"],
+    ts: Float[Array, " T"],
+    *,
+    rtol: float | None = None,
+    atol: float | None = None,
+    throw: bool = True,
+) -> Float[Array, "P T n"]:
+    """The noise-free flow ``ẋ = b(t, x)`` of ``system`` (its Itô drift with the
+    default input) from each row of ``x0``, saved at the times ``ts`` (any
+    grid), by Diffrax's adaptive ``Tsit5`` with a PID step-size controller.
+
+    For reference solutions and rollouts on irregular grids; tolerances
+    default to 1e-10 (float64) or 1e-6 (float32). Fixed-step and stochastic
+    integration is :func:`solve`'s (``scheme="rk4"`` for the same ODE)."""
+    x0 = jnp.atleast_2d(jnp.asarray(x0, float))
+    tol = 1e-10 if x0.dtype == jnp.float64 else 1e-6
+    return _adaptive(system.noise_free(), x0, jnp.asarray(ts, x0.dtype), rtol or tol,
+                     atol or tol, throw)
+
+
+@eqx.filter_jit
+def _adaptive(system, x0, ts, rtol, atol, throw):
+    import diffrax
+
+    term = diffrax.ODETerm(lambda t, x, args: system.drift(t, x))
+    ctrl = diffrax.PIDController(rtol=rtol, atol=atol)
+
+    def one(x):
+        sol = diffrax.diffeqsolve(term, diffrax.Tsit5(), ts[0], ts[-1], (ts[1] - ts[0]) / 4, x,
+                                  saveat=diffrax.SaveAt(ts=ts), stepsize_controller=ctrl,
+                                  max_steps=None, throw=throw)
+        return sol.ys
+
+    return jax.vmap(one)(x0)
