@@ -62,14 +62,10 @@ def system(mlp):
 JRt = (np.asarray(sphnn.canonical_J(1)) - np.diag(R_DIAG)).T
 
 
-def timed(fn, repeats):
-    jax.block_until_ready(fn())  # compile + warm-up
-    walls = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        walls.append(time.perf_counter() - t)
-    return walls
+def timed(fn):
+    t = time.perf_counter()
+    jax.block_until_ready(fn())
+    return time.perf_counter() - t
 
 
 # ----------------------------------------------------------------- runners
@@ -221,12 +217,14 @@ def main(argv=None):
              "scan": scan_grad(mlp, x0s, n, dt, key),
              "diffrax_recursive_vbt": diffrax_grad(mlp, x0s, n, dt, key, "vbt"),
              "diffrax_recursive_interp": diffrax_grad(mlp, x0s, n, dt, key, "interp")}
-    times: dict[str, list[float]] = {}
+    runs = {**{f"forward_{k}": v for k, v in fwd.items()},
+            **{f"grad_{k}": v for k, v in grads.items()}}
+    res["first_call_s"] = {name: timed(fn) for name, fn in runs.items()}  # compile + run
+    times: dict[str, list[float]] = {name: [] for name in runs}
     # Interleave the implementations round by round so that they see the same load.
     for _ in range(rep):
-        for name, fn in {**{f"forward_{k}": v for k, v in fwd.items()},
-                         **{f"grad_{k}": v for k, v in grads.items()}}.items():
-            times.setdefault(name, []).extend(timed(fn, 1))
+        for name, fn in runs.items():
+            times[name].append(timed(fn))
     res["times_s"] = times
     best = {k: min(v) for k, v in times.items()}
     res["best_s"] = best
@@ -287,7 +285,8 @@ def markdown(res):
               "",
               f"Memory over {m['steps']} steps (64 paths, final state only; XLA's compiled "
               f"temporaries + outputs): forward {m['forward_bytes'] / 1e6:.2f} MB, reverse "
-              f"pass with `adjoint=\"checkpointed\"` {m['reverse_checkpointed_bytes'] / 1e6:.2f} MB "
+              "pass with `adjoint=\"checkpointed\"` "
+              f"{m['reverse_checkpointed_bytes'] / 1e6:.2f} MB "
               f"({m['checkpointed_over_forward']:.1f}× the forward pass), `\"recursive\"` "
               f"{m['reverse_recursive_bytes'] / 1e6:.2f} MB "
               f"({m['recursive_over_forward']:.1f}×), `\"direct\"` "

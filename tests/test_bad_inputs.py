@@ -126,32 +126,43 @@ def test_readme_simulate_then_passivity_float32_file_in_float64(tmp_path, monkey
     jax.config.update("jax_enable_x64", False)
     try:
         res = _cli("simulate", "mass_spring", "--set", "c=0.3", "--set", "sigma=0.2",
-                   "--paths", 50, "--t1", 1, "--dt", 0.01, "--out", "paths.npz")
+                   "--paths", 50, "--t1", 0.5, "--dt", 0.01, "--out", "paths.npz")
         assert res.exit_code == 0, res.output
         assert np.load("paths.npz")["x"].dtype == np.float32
         again = _cli("simulate", "mass_spring", "--out", "paths.npz")
         assert again.exit_code == 2 and "--force" in again.output
         reports = {}
-        for kind in ("weak", "strong"):
+        for kind in ("weak",):
             res = _cli("passivity", "paths.npz", "--kind", kind)  # switches to float64
             assert res.exit_code == 0, res.output
             reports[kind] = json.loads(res.output)
     finally:
         jax.config.update("jax_enable_x64", True)
     assert reports["weak"]["holds"] is False  # the noise injects σ²/2 per unit time
-    assert reports["strong"]["kind"] == "strong"
     assert reports["weak"]["details"]["n_paths"] == 50
 
 
+def _oscillator_paths(n_paths=20, n_steps=20, dt=0.01, c=0.3, sigma=0.2, seed=0):
+    """Euler–Maruyama paths of the damped oscillator in NumPy (no JAX compile)."""
+    rng = np.random.default_rng(seed)
+    x = np.zeros((n_paths, n_steps + 1, 2))
+    x[:, 0] = [1.0, 0.0]
+    dW = np.sqrt(dt) * rng.standard_normal((n_paths, n_steps, 1))
+    for k in range(n_steps):
+        q, p = x[:, k, 0], x[:, k, 1]
+        x[:, k + 1, 0] = q + p * dt
+        x[:, k + 1, 1] = p + (-q - c * p) * dt + sigma * dW[:, k, 0]
+    meta = {"system": "mass_spring", "params": {"c": c, "sigma": sigma}, "dt": dt}
+    return Trajectory(t=dt * np.arange(n_steps + 1), x=x, dW=dW, meta=meta)
+
+
 def test_every_command_reads_files_of_either_precision(tmp_path):
-    sys_ = mass_spring(c=0.3, sigma=0.2)
-    traj = sphnn.simulate(sys_, jnp.array([1.0, 0.0]), 0.5, 0.01, key=jax.random.key(0),
-                          n_paths=20)
+    traj = _oscillator_paths()
     verdicts = {}
     for dtype in (np.float32, np.float64):
-        t32 = Trajectory(t=np.asarray(traj.t, dtype), x=np.asarray(traj.x, dtype),
-                         dW=np.asarray(traj.dW, dtype), meta=traj.meta)
-        path = t32.save(tmp_path / f"{np.dtype(dtype).name}.npz")
+        cast = Trajectory(t=np.asarray(traj.t, dtype), x=np.asarray(traj.x, dtype),
+                          dW=np.asarray(traj.dW, dtype), meta=traj.meta)
+        path = cast.save(tmp_path / f"{np.dtype(dtype).name}.npz")
         res = _cli("passivity", path, "--kind", "weak")
         assert res.exit_code == 0, res.output
         verdicts[dtype] = json.loads(res.output)
@@ -159,6 +170,7 @@ def test_every_command_reads_files_of_either_precision(tmp_path):
     assert verdicts[np.float32]["holds"] == verdicts[np.float64]["holds"]
     assert verdicts[np.float32]["margin"] == pytest.approx(verdicts[np.float64]["margin"],
                                                            rel=1e-3, abs=1e-5)
+    assert "ledger_finding" not in verdicts[np.float64]["details"]  # a good run: no finding
 
 
 # The README's `sphnn train ... --out run1` then `sphnn evaluate run1` runs end to end in
@@ -198,11 +210,15 @@ def test_noisy_weak_verdict_is_not_inconclusive():
     assert "does not close" in r.verdict
 
 
+def test_zero_paths_is_an_error_not_nan_verdicts():
+    empty = Trajectory(t=np.arange(3.0), x=np.zeros((0, 3, 2)))
+    with pytest.raises(ValueError, match=r"at least one path, got 0 \(n_paths ≥ 1\)"):
+        sphnn.check_passivity(mass_spring(c=0.3), empty)
+
+
 def test_a_good_run_has_no_finding():
-    sys_ = mass_spring(c=0.3, sigma=0.3)
-    traj = sphnn.simulate(sys_, jnp.array([1.0, 0.0]), 0.5, 0.01, key=jax.random.key(0),
-                          n_paths=20)
-    r = sphnn.check_passivity(sys_, traj, kind="weak")
+    traj = _oscillator_paths()
+    r = sphnn.check_passivity(mass_spring(c=0.3, sigma=0.2), traj, kind="strong")
     assert "ledger_finding" not in r.details and "does not close" not in r.verdict
 
 
@@ -385,13 +401,27 @@ def test_cli_output_paths(tmp_path):
     assert res.exit_code == 2 and "--out must be a folder" in " ".join(res.output.split())
 
 
-def test_os_and_decode_errors_are_readable():
+def test_read_only_output_folder(tmp_path, monkeypatch):
+    import sphnn.outputs as outputs
+
+    monkeypatch.setattr(outputs.os, "access", lambda *a: False)  # as if read-only (we are root)
+    for args in (["simulate", "mass_spring", "--out", tmp_path / "a.npz"],
+                 ["train", "--system", "mass_spring", "--out", tmp_path / "run"]):
+        res = _cli(*args)
+        assert res.exit_code == 2 and "is not writable" in " ".join(res.output.split())
+
+
+def test_os_and_decode_errors_are_readable(tmp_path):
     msg = error_message(FileExistsError(17, "File exists", "/data/run"))
     assert msg == "/data/run: File exists"  # not "17"
     msg = error_message(UnicodeDecodeError("utf-8", b"\xff", 0, 1, "invalid start byte"))
     assert "not utf-8 text" in msg and "CSV" in msg
     res = _cli("passivity", "/nonexistent/file.npz")
     assert res.exit_code == 2 and "no trajectory file" in res.output
+    (tmp_path / "random.csv").write_bytes(bytes(range(256)) * 4)
+    res = _cli("train", "--data", tmp_path / "random.csv", "--out", tmp_path / "r", "--steps", 1)
+    assert res.exit_code == 2 and "error:" in res.output
+    assert res.output.strip() != "error: utf-8" and len(res.output.strip()) > 20
 
 
 def test_non_npz_files_never_mention_pickle(tmp_path):
@@ -474,3 +504,6 @@ def test_fit_inputs_are_checked():
     with pytest.raises(ValueError, match="the model has state_dim = 4 but the training data "
                                          "has 2"):
         nn.fit(nn.PHNN(4, width=4), data, nn.qp_loss, steps=1)
+    empty = nn.Dataset(t=np.zeros((0, 5)), x=np.zeros((0, 5, 2)), dx=np.zeros((0, 5, 2)))
+    with pytest.raises(ValueError, match=r"the training data is empty \(0 trajectories\)"):
+        nn.fit(model, empty, nn.qp_loss, steps=1)

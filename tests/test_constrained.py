@@ -74,6 +74,8 @@ def test_cartesian_pendulum_keeps_its_rod_and_its_energy_balance():
     assert float(jnp.max(jnp.abs(H - H[:, :1]))) > 1.0  # while the energy moves
     assert float(jnp.max(tr.balance["dissipated"])) <= 0.0
     assert float(jnp.max(tr.balance["constraint"])) < 1e-12
+    y = sys.consistent_state(jnp.array([0.6, -0.8, 0.5, 0.7]))  # velocity off the tangent
+    assert abs(float(y[:2] @ y[2:])) < 1e-12 and float(sys.constraint_residual(0.0, y)) < 1e-12
 
 
 def test_cartesian_pendulum_moves_like_the_angle_pendulum():
@@ -156,8 +158,3 @@ def test_constrained_errors_are_clear():
         ConstrainedPHS(lambda x: 0.5 * jnp.sum(x**2), jnp.ones((3, 3)), multiplier_dim=1)
 
 
-def test_consistent_state_projects_onto_the_hidden_constraint():
-    sys = cartesian_pendulum()
-    x = jnp.array([0.6, -0.8, 0.5, 0.7])  # on the rod, velocity not tangent
-    y = sys.consistent_state(x)
-    assert abs(float(y[:2] @ y[2:])) < 1e-12

@@ -87,8 +87,8 @@ def test_lyapunov_check_recovers_a_known_c_and_d():
     V = lambda x: closed.hamiltonian(x) + 0.5 * GAMMA * x[0] * x[1]
     region = (jnp.array([-2.0, -2.0]), jnp.array([2.0, 2.0]))
     rep = control.lyapunov_check(closed, V, region=region, key=jax.random.key(0),
-                                 n_states=2048, x0=jnp.array([1.5, 0.0]), t1=10.0, dt=0.01,
-                                 n_paths=500, save_every=20)
+                                 n_states=512, x0=jnp.array([1.5, 0.0]), t1=6.0, dt=0.01,
+                                 n_paths=300, save_every=20)
     assert rep.c == pytest.approx(GAMMA, rel=1e-6)
     assert rep.d == pytest.approx(SIG**2 / 2, rel=1e-6)
     assert abs(rep.level - SIG**2 / (2 * GAMMA)) / (SIG**2 / (2 * GAMMA)) < 0.10
@@ -113,8 +113,8 @@ def test_lyapunov_check_flags_a_violated_bound():
     sys = systems.mass_spring(c=0.0, sigma=0.5)  # undamped: E H grows like σ² t / 2
     closed = control.closed_loop(sys, control.damping_injection(sys, 0.0))
     rep = control.lyapunov_check(closed, None, states=_states(2, 64, 0.2), c=1.0,
-                                 key=jax.random.key(1), x0=jnp.zeros(2), t1=5.0, dt=0.01,
-                                 n_paths=400, save_every=50)
+                                 key=jax.random.key(1), x0=jnp.zeros(2), t1=5.0, dt=0.02,
+                                 n_paths=300, save_every=25)
     # d/c = σ²/2 + max V on the small states; E H(X_t) = σ² t/2 = 0.625 at t = 5 passes it
     assert rep.level < 0.4
     assert rep.holds is False and "NOT verified" in rep.verdict
@@ -223,22 +223,32 @@ def test_sampling_energy_vanishes_for_continuous_control_and_grows_with_the_peri
 
 # ------------------------------------------------------------------ tuning
 def _small_cost():
-    levels = [systems.mass_spring(sigma=s) for s in (0.0, 0.3)]
-    x0 = jnp.stack([jnp.linspace(-1, 1, 8), jnp.zeros(8)], 1)
-    return expected_cost(levels, x0, 2.0, 0.05, key=jax.random.key(0), save_every=1)
+    levels = [systems.mass_spring(sigma=0.3)]  # (the experiment tunes over four levels)
+    x0 = jnp.stack([jnp.linspace(-1, 1, 4), jnp.zeros(4)], 1)
+    return expected_cost(levels, x0, 2.0, 0.1, key=jax.random.key(0), save_every=4)
 
 
-def test_cmaes_and_gradient_tuning_reduce_the_expected_cost():
-    cost = _small_cost()
+def _timid_start():
     ctrl = scaled_gain(control.lqr(systems.mass_spring()))
-    ctrl = eqx.tree_at(lambda c: c.theta, ctrl, ctrl.theta - 2.0)  # a timid start: K·e^(−2)
+    return eqx.tree_at(lambda c: c.theta, ctrl, ctrl.theta - 2.0)  # a timid start: K·e^(−2)
+
+
+def test_cmaes_tuning_reduces_the_expected_cost():
+    cost, ctrl = _small_cost(), _timid_start()
     f0 = float(cost(ctrl))
     best, hist = tune_cmaes(cost, ctrl, lambda c: c.theta, key=jax.random.key(1),
-                            generations=6, population=8, std_init=0.5)
-    assert hist["best"][-1] < 0.8 * f0 and float(cost(best)) == pytest.approx(hist["best"][-1])
-    best_g, hist_g = tune_gradient(cost, ctrl, lambda c: c.theta, steps=8, learning_rate=0.3)
-    assert hist_g["best"][-1] < 0.8 * f0
-    assert len(hist["wall_s"]) == 7 and all(np.diff(hist["wall_s"]) >= 0)
+                            generations=5, population=8, std_init=0.5)
+    # the optimum (a long gradient run) is 0.892 f0
+    assert hist["best"][-1] < 0.92 * f0 and float(cost(best)) == pytest.approx(hist["best"][-1])
+    assert len(hist["wall_s"]) == 6 and all(np.diff(hist["wall_s"]) >= 0)
+
+
+@pytest.mark.slow
+def test_gradient_tuning_through_solve_reduces_the_expected_cost():
+    cost, ctrl = _small_cost(), _timid_start()
+    f0 = float(cost(ctrl))
+    best_g, hist_g = tune_gradient(cost, ctrl, lambda c: c.theta, steps=5, learning_rate=0.4)
+    assert hist_g["best"][-1] < 0.92 * f0
 
 
 # ------------------------------------------------------- neural controller

@@ -222,9 +222,9 @@ def test_parts_names_ports_and_errors():
         sphnn.interconnect([ms, mass()], sphnn.gyrator("spring", "mass"))
     with pytest.raises(ValueError, match="input"):
         sphnn.interconnect([ms, mass()], sphnn.gyrator(("mass_spring", 1), "mass"))
-    with pytest.raises(ValueError, match="ε_S"):
-        noisy = sphnn.PHS(ms.hamiltonian, ms.J, G=ms.G, structure_noise=0.1)
-        sphnn.interconnect([noisy, mass()])
+    # a part's structure driver becomes a (Stratonovich) noise column of the composite
+    noisy = sphnn.PHS(ms.hamiltonian, ms.J, G=ms.G, structure_noise=0.1)
+    assert sphnn.interconnect([noisy, mass()]).noise_dim == 1
     forced = mass_spring(forcing="sin(3*t)")
     with pytest.raises(ValueError, match="default control"):
         sphnn.interconnect({"f": forced, "m": mass()}, sphnn.gyrator("f", "m"), external="m")

@@ -6,11 +6,11 @@ small things (flags, repr, file modes, the pendulum, verdict texts).
 """
 
 import inspect
-import json
 import os
 import re
 import stat
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -63,10 +63,12 @@ def test_noise_is_named_for_deterministic_models_and_the_bias_in_numbers(noisy_p
     lines = []
     _noise_notes(data, nn.StochasticPHNN(2, width=4), loss="dd", centred=False,
                  names=["q", "p"], log=lines.append)
-    # f_p² Δt against σ² = 0.09: the warning gives both and the biased σ
+    # q has no noise of its own: the uncentred loss would give σ_q ≈ |f_q|√Δt, and the
+    # warning says so with both numbers (σ_p is biased by < 10 %: not flagged)
     assert len(lines) == 1 and "ffᵀΔt ≈" in lines[0] and "--centred" in lines[0]
-    b = stats["drift_term"][1]
-    assert f"{b:.3g}" in lines[0] and f"{np.sqrt(stats['sigma2'][1] + b):.3g}" in lines[0]
+    b, s2 = stats["drift_term"][0], stats["sigma2"][0]
+    assert f"σ_q ≈ {np.sqrt(s2 + b):.3g} instead of ≈ {np.sqrt(s2):.3g}" in lines[0]
+    assert "σ_p" not in lines[0] and stats["drift_term"][1] < 0.1 * stats["sigma2"][1]
     lines = []
     _noise_notes(data, nn.StochasticPHNN(2, width=4), loss="dd", centred=True,
                  names=["q", "p"], log=lines.append)
@@ -155,7 +157,7 @@ def test_derivative_names_and_second_order_estimate(tmp_path):
     assert "second-order central" in d.meta["derivatives"] and "second-order" in lines[0]
     # exact for the quadratic q = t² (forward differences are off by Δt = 0.1)
     np.testing.assert_allclose(np.asarray(d.dx[0, :, 0]), 2 * t, atol=1e-12)
-    assert np.max(np.abs(np.asarray(d.dx[0, :, 1]) - 3 * t**2)) < 0.011  # O(Δt²) for t³
+    assert np.max(np.abs(np.asarray(d.dx[0, :, 1]) - 3 * t**2)) <= 2.01 * 0.1**2  # O(Δt²), t³
 
 
 def test_to_csv_roundtrip_cli_export_and_repr(tmp_path, noisy_pendulum):
@@ -217,65 +219,25 @@ def eqx_array(a):
 
 
 # ------------------------------------------------------- item 5: evaluate
-def test_evaluate_reproduces_train_and_takes_data_seed_reference(tmp_path):
-    out = tmp_path / "run"
-    res = runner.invoke(app, ["train", "--system", "pendulum", "--set", "c=0.5",
-                              "--set", "sigma=0.3", "--model", "stochastic-phnn", "--steps",
-                              "30", "--n-traj", "5", "--n-test", "2", "--t1", "3", "--dt",
-                              "0.05", "--width", "8", "--out", str(out)])
-    assert res.exit_code == 0, res.output
-    saved = json.loads((out / "metrics.json").read_text())
-    assert "drift" in saved and "sigma" in saved and saved["law"]["truth"] == "system"
-    res = runner.invoke(app, ["evaluate", str(out), "--out", str(tmp_path / "same.json")])
-    assert res.exit_code == 0, res.output
-    again = json.loads((tmp_path / "same.json").read_text())
-    for k in ("state_mse", "mean_state_mse", "mae"):
-        assert again[k] == saved[k], k  # exactly the numbers train printed
-    assert again["law"] == saved["law"]
-    # another seed changes the stochastic numbers but never the run's metrics.json
-    res = runner.invoke(app, ["evaluate", str(out), "--seed", "5",
-                              "--out", str(tmp_path / "other.json")])
-    assert res.exit_code == 0, res.output
-    other = json.loads((tmp_path / "other.json").read_text())
-    assert other["law"]["mean_rel_error"] != saved["law"]["mean_rel_error"]
-    assert json.loads((out / "metrics.json").read_text()) == saved
-    # own data (CSV) and a reference system given by name
-    pend = sphnn.systems.pendulum(c=0.5, sigma=0.3)
-    x0 = jnp.array([[0.5, 0.0], [0.5, 0.0], [-0.3, 0.4]])
-    sphnn.simulate(pend, x0, 1.0, 0.05, key=jax.random.key(3), progress=False).to_csv(
-        tmp_path / "mine.csv")
-    res = runner.invoke(app, ["evaluate", str(out), "--data", str(tmp_path / "mine.csv"),
-                              "--reference", "pendulum", "--set", "c=0.5", "--set", "sigma=0.3",
-                              "--out", str(tmp_path / "mine.json")])
-    assert res.exit_code == 0, res.output
-    mine = json.loads((tmp_path / "mine.json").read_text())
-    assert mine["n_test"] == 3 and mine["law"]["n_states"] == 2  # two paths share an x0
-    assert mine["sigma"]["std_true"][1] == pytest.approx(0.3)
-    res = runner.invoke(app, ["evaluate", str(out), "--set", "c=1"])
-    assert res.exit_code == 2 and "--reference" in res.output
-    jax.clear_caches()
+# `sphnn evaluate` reproducing train's numbers, --data, --seed and --reference on the
+# CLI: tests/test_tutorial.py (it trains once and evaluates three ways).
 
 
 def test_law_comparison_is_per_initial_state():
     # two initial states far apart: the pooled law would see the spread between them
     sys = sphnn.systems.mass_spring(c=0.5, sigma=0.2)
     x0 = jnp.array([[1.0, 0.0]] * 30 + [[-1.0, 0.0]] * 30)
-    data = nn.generate(sys, 60, 2.0, 0.1, key=jax.random.key(2), x0=x0)
-
-    class Truth(nn.StochasticPHNN):  # the true system as a "learned" model
-        pass
+    data = nn.generate(sys, 60, 1.0, 0.1, key=jax.random.key(2), x0=x0)
 
     model = nn.StochasticPHNN(2, width=4, damping=None, R_known=[[0, 0], [0, 0.5]],
                               noise_mask=[[0, 0], [0, 1]], init_noise=0.2,
                               key=jax.random.key(0))
-    model = __import__("equinox").tree_at(lambda m: m.H_net, model,
-                                          lambda x: 0.5 * jnp.sum(x**2))
-    law = nn.law_comparison(model, data, key=jax.random.key(4), paths_per_state=200, substeps=5)
+    model = eqx.tree_at(lambda m: m.H_net, model, lambda x: 0.5 * jnp.sum(x**2))  # the truth
+    law = nn.law_comparison(model, data, key=jax.random.key(4), paths_per_state=100, substeps=5)
     assert law["n_states"] == 2 and law["truth"] == "data" and law["mean_model"].shape[0] == 2
     # the exact model: per-state moments agree to Monte Carlo error (30 data paths per state)
     assert law["mean_rel_error"] < 0.1 and law["var_rel_error"] < 0.5
     assert 0.85 < law["coverage"] <= 1.0 and 0.6 < law["calibration"] < 1.5
-    del Truth
 
 
 def test_diffusion_error_names_a_deterministic_model():
@@ -288,7 +250,7 @@ def test_diffusion_error_names_a_deterministic_model():
 def test_plots_ledger_bands_learned_and_part_titles(tmp_path, noisy_pendulum):
     pend, traj = noisy_pendulum
     x0 = jnp.array([1.0, 0.0])
-    paths = sphnn.simulate(pend, x0, 5.0, 0.01, key=jax.random.key(5), n_paths=64,
+    paths = sphnn.simulate(pend, x0, 2.0, 0.01, key=jax.random.key(5), n_paths=64,
                            progress=False)
     ledger = sphnn.energy_ledger(pend, paths)
     files = [plots.ledger_plot(ledger, tmp_path / "ledger.png")]
@@ -359,7 +321,7 @@ def test_verdicts_name_flagged_steps_and_when(tmp_path):
     weak = sphnn.check_passivity(sys, traj, kind="weak")
     assert weak.holds is False
     assert "on average the system stores more" not in weak.verdict
-    m = re.search(r"between t = ([\d.]+) and t = ([\d.]+)", weak.verdict)
+    m = re.search(r"between t = (\d+(?:\.\d+)?) and t = (\d+(?:\.\d+)?)", weak.verdict)
     assert m and float(m.group(2)) < 3.0, weak.verdict  # only early times
     disc = sphnn.check_passivity(sys, traj, kind="discrete")
     assert disc.holds is False

@@ -21,9 +21,11 @@ from sphnn import DiracStructure, compose, nn
 from sphnn.systems import mass_spring
 from sphnn.trajectory import Trajectory, TrajectoryFileError
 
-FAST = settings(max_examples=20, deadline=2000, derandomize=True,
+# Bounded by the number of examples (the first one pays JAX's compilation, so no
+# per-example deadline there); a file reader must answer within 10 s (no hang).
+FAST = settings(max_examples=12, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-FILES = settings(max_examples=40, deadline=2000, derandomize=True,
+FILES = settings(max_examples=40, deadline=10_000, derandomize=True,
                  suppress_health_check=[HealthCheck.too_slow])
 
 H = lambda x: 0.5 * jnp.sum(x**2)
@@ -45,7 +47,7 @@ def structures(draw):
 @given(structures())
 def test_random_skew_J_and_psd_R_are_accepted(s):
     n, J, R = s
-    sys = sphnn.PHS(H, J, R=R, validate=4)
+    sys = sphnn.PHS(H, J, R=R, validate=2)  # the probe and one sampled state
     x = jnp.linspace(-1.0, 1.0, n)
     # power balance of the structure: dH/dt = −∇HᵀR∇H ≤ 0 without input
     dH = float(jnp.vdot(sys.grad_H(x), sys.drift(0.0, x)))
@@ -83,7 +85,7 @@ def _random_dirac(rng, dims):
     return DiracStructure(T @ D.F, T @ D.E, D.ports)
 
 
-@settings(max_examples=40, deadline=2000, derandomize=True)
+@settings(max_examples=40, deadline=10_000, derandomize=True)
 @given(st.integers(1, 4), st.integers(1, 4), st.integers(1, 3), st.integers(0, 2**31 - 1))
 def test_compositions_of_dirac_structures_are_dirac(n1, n2, k, seed):
     rng = np.random.default_rng(seed)

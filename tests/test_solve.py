@@ -234,3 +234,25 @@ def test_rollout_loss_recovers_damping_and_noise_at_coarse_sampling():
     res = nn.fit(model, data, loss, steps=300, lr=0.05, batch_size=64, progress=False)
     c, s = float(jnp.exp(res.model.log_c)), float(jnp.exp(res.model.log_s))
     assert abs(c - 0.3) < 0.03 and abs(s - 0.3) < 0.03, (c, s)
+
+
+def test_cli_train_with_rollout_loss(tmp_path):
+    """`sphnn train --loss rollout`: the PHNN trained by multiple shooting through
+    solve; the training loss falls at least 5-fold."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from sphnn.cli import app
+
+    out = tmp_path / "run"
+    res = CliRunner().invoke(app, ["train", "--system", "mass_spring", "--set", "c=0.3",
+                                   "--model", "phnn", "--loss", "rollout", "--steps", "60",
+                                   "--n-traj", "4", "--n-test", "2", "--t1", "5", "--x64",
+                                   "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    cfg = json.loads((out / "config.json").read_text())
+    assert "rollout" in json.dumps(cfg)
+    hist = json.loads((out / "history.json").read_text())
+    losses = hist["train_loss"] if isinstance(hist, dict) else [h["train_loss"] for h in hist]
+    assert losses[-1] < losses[0] / 5, (losses[0], losses[-1])

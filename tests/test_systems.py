@@ -302,8 +302,8 @@ def test_registry_passes_parameters():
 
 
 def test_unknown_system():
-    with pytest.raises(ValueError, match="unknown system 'pendulum'; expected one of"):
-        systems.get("pendulum")
+    with pytest.raises(ValueError, match="unknown system 'tesseract'; expected one of"):
+        systems.get("tesseract")
 
 
 def test_unknown_parameter():

@@ -244,7 +244,8 @@ def test_x0_not_finite():
 
 
 def test_dt_does_not_divide_horizon():
-    with pytest.raises(ValueError, match=r"\(t1 − t0\)/dt must be a positive integer, got 3.33333"):
+    with pytest.raises(ValueError,
+                       match=r"\(t1 − t0\)/dt must be a positive whole number of steps, got 3.3"):
         sphnn.simulate(mass_spring(), jnp.array([1.0, 0.0]), 1.0, 0.3)
 
 

@@ -9,8 +9,9 @@ so that the weights' gradient flows through it, and back-propagates
 ``mean_paths H_θ(X_T)`` by autograd (``loss.backward()``; the adjoint method
 of torchsde is slower for 1000 steps and not what its docs recommend for
 Euler). Variants: the default ``BrownianInterval`` and a plain per-step
-Brownian motion (torchsde's fastest setting). Prints one JSON line with the
-best wall time over ``--repeats`` runs of the fastest variant.
+Brownian motion (torchsde's fastest setting; the interval runs only at small
+sizes, where it costs 40–50× more). Prints one JSON line with the best wall
+time over ``--repeats`` runs of the fastest variant.
 """
 
 from __future__ import annotations
@@ -77,6 +78,9 @@ class PlainBrownian(BaseBrownian):
     def __call__(self, ta, tb=None, return_U=False, return_A=False):
         return torch.randn(self._shape) * math.sqrt(float(tb - ta))
 
+    def __repr__(self):
+        return f"PlainBrownian(shape={tuple(self._shape)})"
+
     @property
     def dtype(self):
         return torch.float32
@@ -119,7 +123,12 @@ def main(argv=None):
     t1 = args.steps * args.dt
     out = {"torch_version": torch.__version__, "threads": torch.get_num_threads(),
            "variants": {}}
-    for name, plain in (("brownian_interval", False), ("plain_bm", True)):
+    variants = [("plain_bm", True)]
+    if args.paths * args.steps <= 100_000:
+        # BrownianInterval costs 40-50x the plain motion here (measured at 256 x 100);
+        # at full size it would take hours, so it runs only at small sizes.
+        variants.append(("brownian_interval", False))
+    for name, plain in variants:
         grad_once(sde, y0, 20 * args.dt, args.dt, plain)  # warm-up
         times, loss = [], None
         for _ in range(args.repeats):

@@ -47,10 +47,11 @@ __all__ = [
 
 
 def __getattr__(name: str):
-    """``sphnn.nn`` (learning: models, losses, training) is imported on first use,
-    so that ``import sphnn`` does not pay for Optax and the networks."""
-    if name == "nn":
+    """``sphnn.nn`` (learning: models, losses, training) and ``sphnn.control``
+    (controllers, Lyapunov checks, tuning) are imported on first use, so that
+    ``import sphnn`` does not pay for Optax, SciPy, evosax and the networks."""
+    if name in ("nn", "control"):
         import importlib
 
-        return importlib.import_module(".nn", __name__)
+        return importlib.import_module(f".{name}", __name__)
     raise AttributeError(f"module 'sphnn' has no attribute {name!r}")

@@ -172,8 +172,19 @@ def simulate(
                                   "`sphnn passivity` reads) or .csv (trajectory, t, q, p, ...)"),
     force: bool = typer.Option(False, "--force", help="overwrite an existing output file"),
     x64: bool = typer.Option(False, "--x64", help="simulate in float64"),
+    observe: str = typer.Option(None, "--observe", help="save running statistics (mean, var, "
+                                "se) instead of paths: built-ins H, x, moments, ledger, "
+                                "passivity, comma separated (memory O(chunk))"),
+    chunk_size: int = typer.Option(None, "--chunk-size", help="paths per chunk with --observe"),
+    distributed: bool = typer.Option(False, "--distributed", help="join a jax.distributed run "
+                                     "(SPHNN_COORDINATOR, SPHNN_NUM_PROCESSES, SPHNN_PROCESS_ID;"
+                                     " docs/scale_out.md); process 0 writes --out"),
 ):
     """Simulate a reference system and save the paths (.npz + JSON meta)."""
+    if distributed:
+        from .distributed import initialize
+
+        initialize()
     import jax
     import jax.numpy as jnp
 
@@ -198,6 +209,20 @@ def simulate(
     start = (_parse_state(x0, sys.state_dim) if x0 is not None
              else registry.initial_state(system, **params))
     n_steps = check_time_grid(0.0, t1, dt, dtype=jnp.zeros(()).dtype)
+    if observe is not None:
+        from .streaming import chunking
+
+        names = [v.strip() for v in observe.split(",") if v.strip()]
+        chunk = chunking(paths, chunk_size)[0]
+        check_run_memory(sys, chunk, n_steps, save_every=save_every, scheme=scheme)
+        stats = run(sys, start, t1, dt, key=jax.random.key(seed), n_paths=paths, scheme=scheme,
+                    save_every=save_every, progress=console.is_terminal, meta={"seed": seed},
+                    observe=names, chunk_size=chunk_size)
+        if jax.process_index() == 0:
+            stats.save(out_file, overwrite=force)
+            out.print(f"wrote {out_file}: statistics of {', '.join(names)} over {paths} paths "
+                      f"× {len(stats.t)} times ({scheme}, {jax.device_count()} device(s))")
+        return
     check_run_memory(sys, paths, n_steps, save_every=save_every, scheme=scheme)
     traj = run(sys, start, t1, dt, key=jax.random.key(seed), n_paths=paths, scheme=scheme,
                save_every=save_every, progress=console.is_terminal, meta={"seed": seed})
@@ -276,15 +301,28 @@ def reproduce(
     seed: int = typer.Option(0, "--seed", help="seed of every jax.random key"),
     set_: list[str] = typer.Option(None, "--set", help="override a setting k=v (repeatable)"),
     x64: bool = typer.Option(True, "--x64/--x32", help="float64 (default) or float32"),
+    ray: bool = typer.Option(False, "--ray", help="run the experiments as parallel Ray jobs "
+                             "(the optional extra sphnn[ray]); same metrics as serially"),
+    distributed: bool = typer.Option(False, "--distributed", help="join a jax.distributed run "
+                                     "(docs/scale_out.md); process 0 writes the reports"),
 ):
     """Reproduce the paper's experiments: figures, metrics, claims and reports."""
+    if distributed:
+        from .distributed import initialize
+
+        initialize()
     from . import enable_x64
     from .experiments import reproduce as run
 
     enable_x64(x64)
+    if distributed:
+        import jax
+
+        if jax.process_index() != 0:  # one writer; the others lend their devices
+            out_dir = out_dir.parent / f".{out_dir.name}.process{jax.process_index()}"
     index = run(name, out_dir, quick=quick, force=force, seed=seed,
                 overrides=parse_settings(set_), progress=console.is_terminal,
-                log=lambda line: out.print(line))
+                log=lambda line: out.print(line), backend="ray" if ray else "serial")
     out.print(f"index: {index}")
 
 
@@ -293,7 +331,8 @@ def reproduce(
 @user_errors
 def passivity(
     file: Path = typer.Argument(..., help="a trajectory .npz written by `sphnn simulate`"),
-    kind: str = typer.Option("weak", "--kind", help="strong, weak, msp or discrete"),
+    kind: str = typer.Option("weak", "--kind",
+                             help="strong, weak, msp, discrete or msp-monotone"),
     confidence: float = typer.Option(0.99, "--confidence", help="level of the Monte Carlo bands"),
     x64: bool = typer.Option(True, "--x64/--x32", help="analyse in float64 (default)"),
 ):
@@ -329,7 +368,9 @@ def train(
     model: str = typer.Option("phnn", "--model",
                               help="phnn, stochastic-phnn, mlp or hnn (sphnn: deprecated alias "
                                    "of stochastic-phnn)"),
-    loss: str = typer.Option(None, "--loss", help="qp, dd (drift-diffusion), ver, rk4 or nll "
+    loss: str = typer.Option(None, "--loss", help="qp, dd (drift-diffusion), ver, rk4, nll, "
+                             "rollout, ekf (local-linearisation likelihood) or split "
+                             "(Strang-splitting likelihood) "
                              "(default: dd for stochastic-phnn, else qp)"),
     time_column: str = typer.Option(None, "--time-column", help="CSV: the time column "
                                     "(default: t or time)"),
@@ -362,9 +403,10 @@ def train(
     lam_e: float = typer.Option(1.0, "--lam-e", help="λ_E of the VER loss"),
     centred: bool = typer.Option(True, "--centred/--no-centred",
                                  help="centred (unbiased) drift-diffusion loss, or the paper's"),
-    dissipation: str = typer.Option("momenta", "--dissipation",
-                                    help="stochastic-phnn: R on the momenta only (momenta), "
-                                         "any PSD R (full) or none"),
+    dissipation: str = typer.Option(None, "--dissipation",
+                                    help="stochastic-phnn: R on the momenta only (momenta; the "
+                                         "default for x = (q, p)), any PSD R (full; the default "
+                                         "for odd n) or none"),
     separable: bool = typer.Option(False, "--separable/--no-separable",
                                    help="H = T(p) + V(q)"),
     kinetic: str = typer.Option("quadratic", "--kinetic",
@@ -375,6 +417,9 @@ def train(
                                      help="stochastic-phnn: project Σ (passive by construction)"),
     x64: bool = typer.Option(False, "--x64/--x32", help="train in float64 or float32"),
     force: bool = typer.Option(False, "--force", help="overwrite a non-empty output folder"),
+    inputs: str = typer.Option(None, "--inputs", help="learn a part with an input port from "
+                               "the recorded inputs u: default (G = [0; I]), learned, or a JSON "
+                               "matrix G; with --system the data are multisine-excited"),
 ):
     from .nn.cli_commands import metrics_rows
     from .nn.cli_commands import train as run_train
@@ -400,7 +445,7 @@ def train(
         loss=loss, steps=steps, seed=seed, n_traj=n_traj, n_test=n_test, t1=t1, dt=dt,
         batch_size=batch_size, lr=lr, width=width, lam=lam, alpha=alpha, lam_E=lam_e,
         centred=centred, coisotropic=coisotropic, dissipation=dissipation, separable=separable,
-        kinetic=kinetic, mass=mass, x64=x64, overwrite=force,
+        kinetic=kinetic, mass=mass, x64=x64, overwrite=force, inputs=inputs,
         progress=console.is_terminal, log=console.print,
     )
     _metrics_table(f"test metrics ({out_dir})", metrics_rows(metrics))

@@ -338,6 +338,15 @@ class ConstrainedPHS(eqx.Module):
     stratonovich_drift = drift
     declared_drift = drift
     diffusion = drift
+    euler_step = drift
+
+    def noise_free(self) -> ConstrainedPHS:
+        """The same DAE without its noise port."""
+        return ConstrainedPHS(self.hamiltonian, self.J, self.R, self.G, None,
+                              multiplier_dim=self.multiplier_dim, state_dim=self.state_dim,
+                              convention=self.convention, control=self.control,
+                              name=self.name, params=dict(self.params), parts=dict(self.parts),
+                              labels=self.labels, validate=False)
 
     # ------------------------------------------------------------ analysis
     def index(self, x=None, tol: float = 1e-10) -> int:
@@ -418,14 +427,14 @@ class ConstrainedPHS(eqx.Module):
                 r = r + as_dense(self.G_at(x))[n:] @ uu
             return Nl.T @ r
 
+        value_and_jac = jax.jit(lambda x, Nl: (hidden(x, Nl), jax.jacfwd(hidden)(x, Nl)))
         for _ in range(iterations):
             U, s, _ = np.linalg.svd(np.asarray(self.operator(x))[n:, n:])
             rank = int(np.sum(s > 1e-10 * max(1.0, float(s.max(initial=0.0)))))
-            Nl = jnp.asarray(U[:, rank:])
-            c = hidden(x, Nl)
-            if float(jnp.linalg.norm(c)) <= tol:
+            c, Dc = (np.asarray(v) for v in value_and_jac(x, jnp.asarray(U[:, rank:])))
+            if float(np.linalg.norm(c)) <= tol:
                 break
-            x = x - jnp.linalg.pinv(jax.jacfwd(hidden)(x, Nl)) @ c
+            x = x - jnp.asarray(np.linalg.pinv(Dc) @ c)
         return x
 
     # ----------------------------------------------------------- validation

@@ -117,6 +117,8 @@ def energy_ledger(sys, traj) -> Ledger:
         raise ValueError(f"trajectory has {n} state components, the system {sys.state_dim}")
     if T < 2:
         raise ValueError("the energy ledger needs at least two saved times")
+    if P < 1:
+        raise ValueError("the energy ledger needs at least one path, got 0 (n_paths ≥ 1)")
     t = jnp.asarray(traj.t, dtype=x.dtype)
     u = _inputs(sys, traj, t, x)
     dW = None if traj.dW is None else jnp.asarray(traj.dW, dtype=x.dtype)
@@ -289,7 +291,7 @@ def _jsonable(obj):
     return obj
 
 
-KINDS = ("strong", "weak", "msp", "discrete")
+KINDS = ("strong", "weak", "msp", "discrete", "msp-monotone")
 
 
 def check_passivity(sys, traj, kind: str = "weak", confidence: float = 0.99, *,
@@ -300,7 +302,8 @@ def check_passivity(sys, traj, kind: str = "weak", confidence: float = 0.99, *,
 
     Parameters
     ----------
-    kind: ``"strong"``, ``"weak"``, ``"msp"`` or ``"discrete"``.
+    kind: ``"strong"``, ``"weak"``, ``"msp"``, ``"discrete"`` or
+        ``"msp-monotone"`` (``t ↦ E V_t`` non-increasing: :mod:`sphnn.monotone`).
     confidence: level of the two-sided Monte Carlo bands ``mean ± z s/√P``
         (``z = Φ⁻¹(1 − (1 − confidence)/2)``).
     tol: absolute energy tolerance added to the numerical allowance (default
@@ -308,11 +311,26 @@ def check_passivity(sys, traj, kind: str = "weak", confidence: float = 0.99, *,
     ledger: a precomputed :func:`energy_ledger` of ``traj``.
     max_states: ``msp`` evaluates the structural conditions on at most this
         many visited states (evenly strided).
+
+    ``traj`` may also be streamed statistics (``simulate(..., observe=
+    "passivity")``, no paths kept): then only ``kind="weak"`` is possible
+    (:mod:`sphnn.streamed_passivity`).
     """
     if kind not in KINDS:
         raise ValueError(f"unknown passivity kind {kind!r}; expected one of {list(KINDS)}")
+    if getattr(traj, "observed", None) is not None and not hasattr(traj, "x"):
+        if kind != "weak":
+            raise ValueError(f"kind={kind!r} needs the paths; streamed statistics (observe=) "
+                             "support kind='weak' only")
+        from .streamed_passivity import check_weak_passivity
+
+        return check_weak_passivity(sys, traj, confidence, tol=tol)
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
+    if kind == "msp-monotone":  # t ↦ E V_t non-increasing on long roll-outs
+        from .monotone import check_msp_monotone
+
+        return check_msp_monotone(sys, traj, confidence, tol=tol, ledger=ledger)
     ledger = energy_ledger(sys, traj) if ledger is None else ledger
     z = float(ndtri(1.0 - (1.0 - confidence) / 2.0))
     atol = float(tol) if tol is not None else 1e-9 * (1.0 + float(jnp.mean(jnp.abs(ledger.H0))))

@@ -1053,8 +1053,8 @@ def interconnect(
 
 
 def _is_zero(F) -> bool:
-    if F is None or callable(F) or isinstance(F, lx.AbstractLinearOperator):
-        return False
+    if F is None or callable(F) or isinstance(F, lx.AbstractLinearOperator | jax.core.Tracer):
+        return False  # a traced (learned) field: inside jit/grad it is never known to be zero
     return not bool(np.any(np.asarray(F)))
 
 

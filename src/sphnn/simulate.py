@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
+from .resources import check_run_memory
 from .schemes import AbstractScheme, get_scheme
 from .solve import NOT_CONVERGED, solve
 from .trajectory import Trajectory
@@ -48,6 +49,11 @@ def simulate(
     truncate_increments: bool | float = False,
     progress: bool | None = None,
     meta: dict | None = None,
+    observe=None,
+    chunk_size: int | None = None,
+    streams: str | None = None,
+    devices=None,
+    mesh=None,
 ) -> Trajectory:
     """Simulate ``n_paths`` paths of ``sys`` on ``[t0, t1]`` with step ``dt``.
 
@@ -55,7 +61,11 @@ def simulate(
 
     - ``progress``: show a Rich progress bar (default: for long runs in a
       terminal);
-    - ``meta``: extra entries for ``traj.meta`` (e.g. the seed).
+    - ``meta``: extra entries for ``traj.meta`` (e.g. the seed);
+    - ``observe``, ``chunk_size``, ``streams``, ``devices``, ``mesh``: as
+      :func:`sphnn.solve`; with ``observe`` the result is a
+      :class:`sphnn.streaming.Streamed` (``.observed``: the statistics at the
+      saved times, no paths).
 
     Raises ``SimulationError`` for non-finite states (naming the first bad
     step, time and path) or a failed implicit solve, and ``ValueError`` for
@@ -68,22 +78,34 @@ def simulate(
     if progress is None:
         work = float(np.prod(np.shape(x0))) * (1 if x0.ndim == 2 else (n_paths or 1))
         progress = work * abs(float(t1) - float(t0)) / float(dt) > 5e8 and _interactive()
-    bar = _Progress(total=round((float(t1) - float(t0)) / float(dt)) if progress else 0,
-                    enabled=bool(progress), label=scheme.name)
+    total = round((float(t1) - float(t0)) / float(dt))
+    if observe is not None:
+        from .streaming import chunking
+
+        total *= chunking(int(n_paths or (x0.shape[0] if x0.ndim == 2 else 1)), chunk_size)[2]
+    if observe is None:  # all paths are kept: refuse a run that cannot fit in memory
+        P = int(x0.shape[0]) if x0.ndim == 2 else int(n_paths or 1)
+        check_run_memory(sys, P, round((float(t1) - float(t0)) / float(dt)),
+                         save_every=int(save_every), scheme=scheme.name,
+                         keep_increments=keep_increments)
+    bar = _Progress(total=total if progress else 0, enabled=bool(progress), label=scheme.name)
     with bar:
         sol = solve(sys, x0, t1, dt, key=key, n_paths=n_paths, scheme=scheme, control=control,
                     control_period=control_period, save_every=save_every, t0=t0,
                     increments=increments, keep_increments=keep_increments,
                     truncate_increments=truncate_increments,
-                    progress=bar.update if progress else None)
-        jax.block_until_ready(sol.x)
+                    progress=bar.update if progress else None, observe=observe,
+                    chunk_size=chunk_size, streams=streams, devices=devices, mesh=mesh)
+        jax.block_until_ready(sol)
 
-    bad = np.asarray(sol.first_bad_step)
+    if observe is not None:
+        return _streamed(sys, sol, scheme, t0, dt, key, n_paths, x0, save_every, meta)
+    bad = _host(sol.first_bad_step)
     if (bad >= 0).any():
         path = int(np.argmin(np.where(bad >= 0, bad, np.iinfo(np.int32).max)))
         step = int(bad[path])
         reason = ("the implicit solve did not converge"
-                  if int(sol.status[path]) == NOT_CONVERGED else "the state became NaN/Inf")
+                  if int(_host(sol.status)[path]) == NOT_CONVERGED else "the state became NaN/Inf")
         raise SimulationError(
             f"{scheme.name}: {reason} at step {step} (t = {t0 + step * dt:.6g}) on path {path}"
             f" ({int((bad >= 0).sum())} of {bad.shape[0]} paths affected); try a smaller dt"
@@ -110,6 +132,33 @@ def simulate(
     }
     return Trajectory(t=sol.t, x=sol.x, u=sol.u, y=sol.y, dW=sol.dW, balance=sol.balance,
                       meta=info)
+
+
+def _host(a) -> np.ndarray:
+    """A (possibly sharded over several processes) array on this host."""
+    if isinstance(a, jax.Array) and not a.is_fully_addressable:
+        from jax.experimental import multihost_utils
+
+        return np.asarray(multihost_utils.process_allgather(a, tiled=True))
+    return np.asarray(a)
+
+
+def _streamed(sys, sol, scheme, t0, dt, key, n_paths, x0, save_every, meta):
+    from .streaming import Streamed
+
+    step = int(sol.first_bad_step)
+    if step >= 0:
+        reason = ("the implicit solve did not converge" if int(sol.status) == NOT_CONVERGED
+                  else "the state became NaN/Inf")
+        raise SimulationError(f"{scheme.name}: {reason} at step {step} "
+                              f"(t = {t0 + step * dt:.6g}) on at least one path; try a smaller dt")
+    P = int(n_paths or (x0.shape[0] if x0.ndim == 2 else 1))
+    key = jax.random.key(0) if key is None else key
+    info = {"system": sys.name, "params": dict(sys.params), "scheme": scheme.name,
+            "t0": float(t0), "dt": float(dt), "n_paths": P, "save_every": int(save_every),
+            "key": np.asarray(jax.random.key_data(key)).tolist(), "streams": "per_path",
+            "sphnn_version": _version(), **(meta or {})}
+    return Streamed(t=sol.t, observed=sol.observed, n_paths=P, meta=info)
 
 
 def _interactive() -> bool:

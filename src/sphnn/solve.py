@@ -41,16 +41,19 @@ from collections.abc import Callable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
 from .calculus import correlation_factor
+from .resources import check_time_grid
 from .schemes import AbstractScheme, get_scheme
 from .schemes.brownian import increments as brownian_increments
+from .sharding import along_paths, constrain, fitted, path_mesh, put, replicated
+from .streaming import chunk_moments, chunking, empty_like, finalise, merge, observer
 
 #: ``Solution.status`` codes.
 OK, NONFINITE, NOT_CONVERGED = 0, 1, 2
 ADJOINTS = ("checkpointed", "recursive", "direct")
+STREAMS = ("per_step", "per_path")
 
 
 class Solution(eqx.Module):
@@ -65,7 +68,13 @@ class Solution(eqx.Module):
     ``status (P,)``: 0 ok, 1 a state became NaN/Inf, 2 an implicit solve did not
     converge; ``first_bad_step (P,)``: the step where that first happened (−1
     when ok). After a failure the path goes on from the bad state, so only the
-    times before ``first_bad_step`` are meaningful."""
+    times before ``first_bad_step`` are meaningful.
+
+    With ``observe=`` (streaming statistics) no paths are kept: ``x``, ``u``,
+    ``y``, ``dW`` and ``balance`` are ``None``, ``observed`` holds the
+    statistics (:mod:`sphnn.streaming`), and ``status`` and
+    ``first_bad_step`` are scalars: the worst code and the earliest bad step
+    over all paths."""
 
     t: Float[Array, " T"]
     x: Float[Array, "P T n"]
@@ -75,6 +84,7 @@ class Solution(eqx.Module):
     balance: dict | None
     status: Int[Array, " P"]
     first_bad_step: Int[Array, " P"]
+    observed: dict | None = None
 
     @property
     def ok(self) -> Array:
@@ -101,6 +111,11 @@ def solve(
     adjoint: str = "checkpointed",
     steps: int | None = None,
     progress: Callable[[int], None] | None = None,
+    observe=None,
+    chunk_size: int | None = None,
+    streams: str | None = None,
+    devices=None,
+    mesh=None,
 ) -> Solution:
     """Integrate ``n_paths`` paths of ``system`` on ``[t0, t1]`` with step ``dt``.
 
@@ -132,10 +147,33 @@ def solve(
       are traced (inside ``jit``); then ``t1`` is ignored.
     - ``progress``: a host function called with the number of steps done
       (about 50 times a run); used by :func:`sphnn.simulate`'s progress bar.
+    - ``observe``: return running statistics (mean, var, se at the saved
+      times) of observables instead of the paths: a callable ``f(t, x)``, a
+      built-in (``"H"``, ``"x"``, ``"moments"``, ``"ledger"``,
+      ``"passivity"``), a list or a dict of them (:mod:`sphnn.streaming`).
+      Paths are integrated ``chunk_size`` at a time; memory ``O(chunk)``.
+    - ``chunk_size``: paths per chunk with ``observe`` (default 65536,
+      rounded up to a multiple of 128).
+    - ``streams``: the Brownian streams. ``"per_step"`` (the default without
+      ``observe``): step ``k`` draws all paths' increments at once from
+      ``fold_in(key, k)``. ``"per_path"`` (the default and the only choice
+      with ``observe``): path ``i`` draws from
+      ``fold_in(fold_in(key, i), k)``, so a path's noise depends neither on
+      the number of paths nor on the chunking. Both are independent of the
+      number of devices.
+    - ``devices`` / ``mesh``: the devices the paths are split over
+      (:mod:`sphnn.sharding`): a count, a list of devices or a one-axis
+      ``jax.sharding.Mesh``; by default every device of ``jax.devices()``.
+      The returned arrays stay sharded along the paths; the numbers do not
+      depend on the number of devices (bitwise on CPU).
 
     **Returns** a :class:`Solution`.
     """
     scheme = get_scheme(scheme)
+    if hasattr(system, "multiplier_dim"):  # a constrained (DAE) system
+        from .schemes.constrained import constrained_scheme
+
+        scheme = constrained_scheme(scheme)
     if adjoint not in ADJOINTS:
         raise ValueError(f"adjoint must be one of {ADJOINTS}, got {adjoint!r}")
     n = system.state_dim
@@ -151,7 +189,8 @@ def solve(
         if x0.shape[0] != n:
             raise ValueError(f"x0 must have {n} components (state_dim), got shape {x0.shape}")
         P = 1 if n_paths is None else _count("n_paths", n_paths)
-        x0 = jnp.broadcast_to(x0, (P, n))
+        if observe is None:
+            x0 = jnp.broadcast_to(x0, (P, n))
     elif x0.ndim == 2:
         if x0.shape[1] != n or (n_paths is not None and x0.shape[0] != n_paths):
             raise ValueError(
@@ -181,9 +220,38 @@ def solve(
     if truncate_increments:
         truncate = 2.0 if truncate_increments is True else float(truncate_increments)
     u_fn = input_function(system, control)
-    return _solve(scheme, system, u_fn, x0, jnp.asarray(t0, dtype), jnp.asarray(dt, dtype), key,
+    if streams is None:
+        streams = "per_step" if observe is None else "per_path"
+    if streams not in STREAMS:
+        raise ValueError(f"streams must be one of {STREAMS}, got {streams!r}")
+    full = path_mesh(devices, mesh)
+    t0, dt = jnp.asarray(t0, dtype), jnp.asarray(dt, dtype)
+    if observe is not None:
+        if streams != "per_path":
+            raise ValueError("observe= integrates the paths chunk by chunk, which needs "
+                             "streams='per_path' (each path's own random stream)")
+        if increments is not None:
+            raise ValueError("observe= draws the increments chunk by chunk from key; "
+                             "increments= is not supported with it")
+        obs = observer(observe)
+        chunk, block, n_chunks = chunking(P, chunk_size)
+        run_mesh = fitted(full, chunk)
+        if x0.ndim == 2 and n_chunks * chunk != P:  # the last chunk is padded (and masked)
+            x0 = jnp.concatenate([x0, jnp.broadcast_to(x0[-1:], (n_chunks * chunk - P, n))])
+        if run_mesh is not None:
+            x0 = put(x0, along_paths(run_mesh) if x0.ndim == 2 else replicated(run_mesh))
+        return _solve_observed(scheme, system, u_fn, x0, t0, dt, key, correlation_factor(system),
+                               n_steps // save_every, save_every, hold, truncate, adjoint,
+                               progress, obs, P, chunk, block, n_chunks, run_mesh)
+    run_mesh = fitted(full, P)
+    if run_mesh is not None:
+        x0 = put(x0, along_paths(run_mesh))
+        if increments is not None:
+            increments = put(increments, along_paths(run_mesh))
+    return _solve(scheme, system, u_fn, x0, t0, dt, key,
                   correlation_factor(system), increments, n_steps // save_every, save_every,
-                  hold, truncate, keep_increments and M > 0, adjoint, progress)
+                  hold, truncate, keep_increments and M > 0, adjoint, progress, streams, 0,
+                  run_mesh)
 
 
 def input_function(system, control: Callable | None) -> Callable:
@@ -231,21 +299,7 @@ def _n_steps(t0, t1, dt, steps, dtype) -> int:
         return _count("steps", steps)
     if not all(_concrete(v) for v in (t0, t1, dt)):
         raise ValueError("t0, t1 or dt is traced (inside jit): pass steps= as a Python int")
-    t0, t1, dt = float(t0), float(t1), float(dt)
-    if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a positive finite number, got {dt}")
-    if not (math.isfinite(t0) and math.isfinite(t1)):
-        raise ValueError(f"t0 and t1 must be finite, got t0={t0}, t1={t1}")
-    steps_f = (t1 - t0) / dt
-    n = round(steps_f)
-    if n < 1 or abs(steps_f - n) > 1e-6 * max(1.0, steps_f):
-        raise ValueError(f"(t1 − t0)/dt must be a positive integer, got {steps_f:.6g}")
-    # A step below the resolution of the working dtype never moves the clock.
-    if float(np.asarray(t0 + dt, dtype)) == float(np.asarray(t0, dtype)) or \
-            float(np.asarray(dt, dtype)) == 0.0:
-        raise ValueError(f"dt = {dt:g} is below the resolution of {np.dtype(dtype).name} at "
-                         f"t0 = {t0:g}; use a larger dt or float64 (sphnn.enable_x64())")
-    return n
+    return check_time_grid(t0, t1, dt, dtype=dtype)
 
 
 def _hold_steps(period, dt) -> int:
@@ -436,9 +490,11 @@ def _loop(adjoint: str):
     return loop
 
 
-@eqx.filter_jit
-def _solve(scheme, system, u_fn, x0, t0, dt, key, factor, incs, n_save, save_every, hold,
-           truncate, keep, adjoint, progress):
+def _integrate(scheme, system, u_fn, x0, t0, dt, key, factor, incs, n_save, save_every, hold,
+               truncate, keep, adjoint, progress, streams="per_step", offset=0, mesh=None):
+    """The loop itself (traced): ``offset`` is the global index of the first
+    path (its per-path stream), ``mesh`` the devices the paths are split over."""
+    x0 = constrain(x0, mesh)
     P, n = x0.shape
     M = system.noise_dim
     m = system.input_dim
@@ -448,6 +504,9 @@ def _solve(scheme, system, u_fn, x0, t0, dt, key, factor, incs, n_save, save_eve
     # sees (and differentiates) it instead of closing over it.
     params = dict(scheme=scheme, system=system, u_fn=u_fn, t0=t0, dt=dt, key=key,
                   factor=factor, incs=incs)
+    if streams == "per_path" and incs is None and M:
+        ids = jnp.asarray(offset) + jnp.arange(P)
+        params["keys"] = constrain(jax.vmap(lambda i: jax.random.fold_in(key, i))(ids), mesh)
 
     def step_all(p, t, x, dW, uh):
         def one(xi, dwi, uhi):
@@ -462,8 +521,12 @@ def _solve(scheme, system, u_fn, x0, t0, dt, key, factor, incs, n_save, save_eve
     def draw(p, k):
         if p["incs"] is not None:
             return jax.lax.dynamic_index_in_dim(p["incs"], k, axis=1, keepdims=False)
+        if M and "keys" in p:
+            return constrain(jax.vmap(lambda kp: brownian_increments(
+                kp, k, (1, M), p["dt"], p["factor"], truncate)[0])(p["keys"]), mesh)
         if M:
-            return brownian_increments(p["key"], k, (P, M), p["dt"], p["factor"], truncate)
+            return constrain(brownian_increments(p["key"], k, (P, M), p["dt"], p["factor"],
+                                                 truncate), mesh)
         return jnp.zeros((P, 0), dtype)
 
     def in_effect(p, k, x, uh):
@@ -484,6 +547,7 @@ def _solve(scheme, system, u_fn, x0, t0, dt, key, factor, incs, n_save, save_eve
             uh = in_effect(p, k, x, uh)
         dW = draw(p, k)
         x_next, aux = step_all(p, t, x, dW, uh)
+        x_next = constrain(x_next, mesh)
         aux = dict(aux)
         finite = jnp.all(jnp.isfinite(x_next), axis=-1)
         converged = aux.pop("converged", jnp.ones((P,), bool))
@@ -512,7 +576,7 @@ def _solve(scheme, system, u_fn, x0, t0, dt, key, factor, incs, n_save, save_eve
 
     init = (x0, jnp.full((P,), -1, jnp.int32), jnp.zeros((P,), jnp.int32), uh0)
     (x_end, bad, code, uh_end), (xs, us, dws, bals) = loop(interval, params, init, n_save)
-    xs = jnp.concatenate([x0[None], xs], axis=0).swapaxes(0, 1)  # (P, T, n)
+    xs = constrain(jnp.concatenate([x0[None], xs], axis=0).swapaxes(0, 1), mesh)  # (P, T, n)
     ts = t0 + dt * save_every * jnp.arange(n_save + 1, dtype=dtype)
     u = y = None
     if m:
@@ -526,6 +590,70 @@ def _solve(scheme, system, u_fn, x0, t0, dt, key, factor, incs, n_save, save_eve
     balance = {k: v.T for k, v in bals.items()} if bals else None
     return Solution(t=ts, x=xs, u=u, y=y, dW=dW, balance=balance, status=code,
                     first_bad_step=bad)
+
+
+_solve = eqx.filter_jit(_integrate)
+
+
+@eqx.filter_jit
+def _solve_observed(scheme, system, u_fn, x0, t0, dt, key, factor, n_save, save_every, hold,
+                    truncate, adjoint, progress, obs, P, chunk, block, n_chunks, mesh):
+    """``lax.scan`` over chunks of ``chunk`` paths, each integrated by
+    :func:`_integrate` with per-path streams and summarised into running
+    moments (:mod:`sphnn.streaming`): memory ``O(chunk)``."""
+    n = x0.shape[-1]
+    keep = obs.needs_increments and system.noise_dim > 0
+    n_steps = n_save * save_every
+    inner = progress if n_chunks == 1 else None
+    split_blocks = mesh is not None and (chunk // block) % mesh.devices.size == 0
+
+    def place(v):
+        # Each block is reduced on one device, whatever the split: same bits.
+        if mesh is None:
+            return v
+        s = along_paths(mesh) if split_blocks else replicated(mesh)
+        return jax.lax.with_sharding_constraint(v, s)
+
+    def run(c):
+        start = c * chunk
+        xc = (jnp.broadcast_to(x0, (chunk, n)) if x0.ndim == 1
+              else jax.lax.dynamic_slice_in_dim(x0, start, chunk))
+        sol = _integrate(scheme, system, u_fn, xc, t0, dt, key, factor, None, n_save,
+                         save_every, hold, truncate, keep, adjoint, inner, "per_path", start,
+                         mesh)
+        mask = constrain(start + jnp.arange(chunk) < P, mesh)
+        # The barrier keeps XLA from fusing the observables into the sums
+        # (a fusion that depends on the split would change the rounding).
+        values = jax.lax.optimization_barrier(obs(system, sol))
+        gather = ((lambda v: jax.lax.with_sharding_constraint(v, replicated(mesh)))
+                  if mesh is not None else (lambda v: v))
+        mom = chunk_moments(values, mask, block, place, gather)
+        failed = mask & (sol.first_bad_step >= 0)
+        code = jnp.max(jnp.where(mask, sol.status, OK))
+        first = jnp.min(jnp.where(failed, sol.first_bad_step, n_steps))
+        return sol.t, mom, code, first
+
+    values_shape = jax.eval_shape(
+        lambda: obs(system, _integrate(scheme, system, u_fn, jnp.zeros((block, n), x0.dtype),
+                                       t0, dt, key, factor, None, n_save, save_every, hold,
+                                       truncate, keep, "direct", None, "per_path")))
+    init = (empty_like(values_shape), jnp.asarray(OK, jnp.int32), jnp.asarray(n_steps, jnp.int32))
+    every = max(1, n_chunks // 50)
+
+    def body(carry, c):
+        mom, code, first = carry
+        _, m, cc, ff = run(c)
+        if progress is not None and n_chunks > 1:
+            jax.lax.cond((c + 1) % every == 0,
+                         lambda: jax.debug.callback(progress, (c + 1) * n_steps),
+                         lambda: None)
+        return (merge(mom, m), jnp.maximum(code, cc), jnp.minimum(first, ff)), None
+
+    (mom, code, first), _ = jax.lax.scan(body, init, jnp.arange(n_chunks))
+    ts = t0 + dt * save_every * jnp.arange(n_save + 1, dtype=x0.dtype)
+    return Solution(t=ts, x=None, u=None, y=None, dW=None, balance=None, status=code,
+                    first_bad_step=jnp.where(first < n_steps, first, -1),
+                    observed=finalise(mom, obs.flat))
 
 
 def solve_adaptive(

@@ -332,6 +332,12 @@ class PHS(eqx.Module):
             f = f - drift_correction(self, t, x, u, ito)
         return f
 
+    def euler_step(self, t, x, h, dW: Float[Array, " M"], control) -> Float[Array, " n"]:
+        """``x + b(x) h + B(x) ΔW``, one Euler–Maruyama step (``control``: a
+        feedback ``u(t, x)``, its ``∂u/∂x`` enters the Itô correction). Structured
+        systems (:class:`sphnn.structured.SeparablePHS`) fuse it."""
+        return x + self.drift(t, x, control) * h + self.noise_increment(t, x, dW, control(t, x))
+
     def noise_increment(self, t, x, dW: Float[Array, " M"], u=None) -> Float[Array, " n"]:
         """``B(x) dW = ε_S V_S dW^S + ε_C G (u ⊙ dW^C) + Σ dW^N`` without forming B."""
         out = jnp.zeros_like(x)

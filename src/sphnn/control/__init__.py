@@ -14,12 +14,14 @@ from .closed_loop import closed_loop, storage
 from .compensation import StochasticCompensation, noise_injection, stochastic_compensation
 from .feedback import Controller, DampingInjection, LinearFeedback, Sum, damping_injection
 from .ida import EnergyShaping, MatchingError, energy_shaping, potential_shaping
-from .lqr import linearise, lqr
+from .lqr import linearise, lqr, quadratic_lyapunov
 from .lyapunov import LyapunovReport, fit_decrease, lyapunov_check
+from .sampled import sampling_energy
 
 __all__ = [
     "Controller", "DampingInjection", "EnergyShaping", "LinearFeedback", "LyapunovReport",
     "MatchingError", "StochasticCompensation", "Sum", "closed_loop", "damping_injection",
     "energy_shaping", "fit_decrease", "linearise", "lqr", "lyapunov_check", "noise_injection",
-    "potential_shaping", "stochastic_compensation", "storage",
+    "potential_shaping", "quadratic_lyapunov", "sampling_energy", "stochastic_compensation",
+    "storage",
 ]

@@ -83,6 +83,22 @@ def _probe_states(n: int, states) -> Array:
     return 0.5 * jax.random.normal(jax.random.key(0), (64, n))
 
 
+@eqx.filter_jit
+def _matching_numbers(ctrl: EnergyShaping, xs):
+    """Per state: the matching residual, the size of the terms, the relative skewness
+    of ``J_d`` and the relative smallest eigenvalue of ``R_d``."""
+
+    def one(x):
+        Jd, Rd = ctrl.J_d_at(x), ctrl.R_d_at(x)
+        scale = (jnp.linalg.norm(Jd @ jax.grad(ctrl.H_d)(x))
+                 + jnp.linalg.norm(ctrl.sys.structure_field(x)))
+        skew = jnp.max(jnp.abs(Jd + Jd.T)) / jnp.maximum(1.0, jnp.max(jnp.abs(Jd)))
+        lam = jnp.linalg.eigvalsh(0.5 * (Rd + Rd.T))[0] / jnp.maximum(1.0, jnp.max(jnp.abs(Rd)))
+        return ctrl.matching_residual(x), scale, skew, lam
+
+    return jax.vmap(one)(xs)
+
+
 def energy_shaping(sys, H_d: Callable, J_d=None, R_d=None, *, states=None,
                    rtol: float = 1e-6) -> EnergyShaping:
     """The IDA-PBC controller for ``(H_d, J_d, R_d)`` (``None``: the system's own
@@ -100,9 +116,7 @@ def energy_shaping(sys, H_d: Callable, J_d=None, R_d=None, *, states=None,
                          f"{type(H_d).__name__}")
     ctrl = EnergyShaping(sys, H_d, J_d, R_d)
     xs = _probe_states(sys.state_dim, states)
-    res = np.asarray(jax.vmap(ctrl.matching_residual)(xs))
-    scale = np.asarray(jax.vmap(lambda x: jnp.linalg.norm(
-        ctrl.J_d_at(x) @ jax.grad(H_d)(x)) + jnp.linalg.norm(sys.structure_field(x)))(xs))
+    res, scale, skew, min_eig = (np.asarray(v) for v in _matching_numbers(ctrl, xs))
     worst = int(np.argmax(res / (1.0 + scale)))
     if not np.all(np.isfinite(res)):
         raise MatchingError("energy_shaping: the matching residual is not finite at "
@@ -114,13 +128,10 @@ def energy_shaping(sys, H_d: Callable, J_d=None, R_d=None, *, states=None,
             f"(state {worst} of {len(res)}); this H_d cannot be reached through G — shape "
             "only what the input acts on, or change J_d"
         )
-    for x in np.asarray(xs[:8]):
-        x = jnp.asarray(x)
-        Jd, Rd = np.asarray(ctrl.J_d_at(x)), np.asarray(ctrl.R_d_at(x))
-        if np.abs(Jd + Jd.T).max() > 1e-8 * max(1.0, np.abs(Jd).max()):
-            raise ValueError("energy_shaping: J_d must be skew-symmetric")
-        if np.linalg.eigvalsh(0.5 * (Rd + Rd.T)).min() < -1e-8 * max(1.0, np.abs(Rd).max()):
-            raise ValueError("energy_shaping: R_d must be positive semi-definite")
+    if skew.max() > 1e-8:
+        raise ValueError("energy_shaping: J_d must be skew-symmetric")
+    if min_eig.min() < -1e-8:
+        raise ValueError("energy_shaping: R_d must be positive semi-definite")
     return ctrl
 
 

@@ -140,11 +140,12 @@ def train_gradient_field(ctrl: GradientFieldController, systems, region, *, key,
         upd, opt_state = opt.update(g, opt_state, params)
         return eqx.apply_updates(params, upd), opt_state, loss, frac
 
-    hist = {"loss": [], "violation_fraction": [], "wall_s": []}
+    hist = {"step": [], "loss": [], "violation_fraction": [], "wall_s": []}
     start = time.perf_counter()
     for i in range(int(steps)):
         params, opt_state, loss, frac = step(params, opt_state, jax.random.fold_in(key, i))
         if i % 10 == 0 or i == steps - 1:
+            hist["step"].append(i)
             hist["loss"].append(float(loss))
             hist["violation_fraction"].append(float(frac))
             hist["wall_s"].append(time.perf_counter() - start)

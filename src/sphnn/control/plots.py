@@ -25,7 +25,10 @@ def _save(fig, path) -> Path:
 def _lyapunov_axes(ax, series, label, color):
     t = np.asarray(series["t"])
     ax.plot(t, series["mean"], color=color, label=f"{label}: E V(X_t)")
-    ax.fill_between(t, np.maximum(series["lo"], 1e-300), series["hi"], color=color, alpha=0.2)
+    mean = np.asarray(series["mean"])
+    # a lower band edge ≤ 0 cannot be drawn on a log axis: clip it for display only
+    ax.fill_between(t, np.maximum(series["lo"], 0.05 * mean), series["hi"], color=color,
+                    alpha=0.2)
     ax.plot(t, series["bound"], color=color, ls="--", lw=1,
             label=f"{label}: e^(−ct)E V₀ + d/c")
 
@@ -77,12 +80,15 @@ def sample_paths(path, t, paths: dict, *, coords=(0, 1), labels=("r [m]", "θ [r
 def success_vs_sigma(path, sigmas, rates: dict, *, threshold: float = 0.95,
                      title: str) -> Path:
     fig, ax = plt.subplots(figsize=(6.0, 4.0), constrained_layout=True)
-    for label, values in rates.items():
-        ax.plot(sigmas, values, "o-", label=label)
+    styles = [("o", "-", 9), ("s", "--", 7), ("^", "-.", 7), ("x", ":", 9), ("D", "-", 5)]
+    for i, (label, values) in enumerate(rates.items()):
+        marker, ls, ms = styles[i % len(styles)]
+        ax.plot(sigmas, values, marker=marker, ls=ls, ms=ms, mfc="none", mew=1.5, label=label)
     ax.axhline(threshold, color="0.3", ls="--", lw=1, label=f"{threshold:.0%}")
     ax.set_xlabel("noise level σ (torque and ball momentum)")
     ax.set_ylabel("success rate (in the target set at t1)")
-    ax.set_ylim(min(0.0, ax.get_ylim()[0]), 1.03)
+    low = min(min(v) for v in rates.values())
+    ax.set_ylim(max(0.0, min(low, threshold) - 0.05), 1.02)
     ax.set_title(title)
     ax.legend(loc="lower left", fontsize=8)
     return _save(fig, path)
@@ -101,13 +107,16 @@ def tuning_history(path, histories: dict, *, title: str) -> Path:
 
 
 def curve(path, x, ys: dict, *, xlabel: str, ylabel: str, title: str, logy=False,
-          hlines: dict | None = None) -> Path:
+          hlines: dict | None = None, bands: dict | None = None) -> Path:
     fig, ax = plt.subplots(figsize=(6.0, 4.0), constrained_layout=True)
     for label, y in ys.items():
-        ax.plot(x if not isinstance(y, tuple) else y[0], y if not isinstance(y, tuple) else y[1],
-                label=label)
-    for label, v in (hlines or {}).items():
-        ax.axhline(v, color="0.3", ls="--", lw=1, label=label)
+        xs, y = (x, y) if not isinstance(y, tuple) else y
+        (line,) = ax.plot(xs, y, label=label)
+        if bands and label in bands:
+            ax.fill_between(xs, *bands[label], color=line.get_color(), alpha=0.25)
+    for i, (label, v) in enumerate((hlines or {}).items()):
+        ax.axhline(v, color=("0.3", "tab:red", "tab:green")[i % 3], ls=("--", ":", "-.")[i % 3],
+                   lw=1.2, label=label)
     if logy:
         ax.set_yscale("log")
     ax.set_xlabel(xlabel)

@@ -137,7 +137,8 @@ def tune_cmaes(cost: Callable, ctrl, where: Callable, *, key, generations: int =
 
     Returns ``(best controller, history)`` with ``history`` ``{"wall_s", "best",
     "mean", "evaluations"}`` per generation (wall time includes compilation, which
-    is also reported separately as ``compile_s``)."""
+    is also reported separately as ``compile_s``: the first evaluation plus the first
+    generation's excess over a steady one)."""
     from evosax.algorithms import CMA_ES
 
     theta0, build = _split(ctrl, where)
@@ -173,7 +174,11 @@ def tune_cmaes(cost: Callable, ctrl, where: Callable, *, key, generations: int =
         hist["evaluations"].append(hist["evaluations"][-1] + int(population))
         if log is not None:
             log(f"cma-es generation {g + 1}/{generations}: best {best_f:.5g}")
-    hist["compile_s"] = compile_s
+    w = hist["wall_s"]
+    # compilation: the first single evaluation plus the first generation's excess over a
+    # steady one (the population's vmap is compiled there)
+    hist["compile_s"] = compile_s + (max(0.0, (w[1] - w[0]) - (w[2] - w[1])) if len(w) > 2
+                                     else 0.0)
     return build(best_theta), hist
 
 

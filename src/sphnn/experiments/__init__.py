@@ -6,6 +6,7 @@ and ``OUT/index.html`` covers every experiment in ``OUT``.
 
 from __future__ import annotations
 
+import functools
 import importlib
 import time
 from pathlib import Path
@@ -22,6 +23,7 @@ EXPERIMENTS: dict[str, str] = {
     "passivity": "passivity",
     "agents": "agents",
     "control": "control",
+    "compositional": "compositional",
 }
 
 
@@ -45,11 +47,13 @@ def known_settings(name: str) -> set[str]:
 
 def reproduce(name: str, out: str | Path = "runs", *, quick: bool = True, force: bool = False,
               seed: int = 0, overrides: dict | None = None, progress: bool = False,
-              log=print) -> Path:
+              log=print, backend: str = "serial") -> Path:
     """Run experiment ``name`` (or ``"all"``) into ``out``; returns ``out/index.html``.
 
     An existing ``out/NAME`` is never replaced unless ``force=True``: the check
-    is made for every requested experiment before any of them runs."""
+    is made for every requested experiment before any of them runs.
+    ``backend="ray"`` (or ``"auto"``) runs the experiments as parallel Ray jobs
+    (:func:`sphnn.fanout.map_jobs`); the metrics are the same as serially."""
     names = resolve(name)
     out = Path(out)
     existing = [n for n in names if (out / n).exists()]
@@ -66,24 +70,40 @@ def reproduce(name: str, out: str | Path = "runs", *, quick: bool = True, force:
     known = ("config.json", "metrics.json", "report.md", "figures")
     for n in names:  # refuse a folder that cannot be replaced before any experiment runs
         check_output_dir(out / n, force=force, known=known)
-    for n in names:
-        # built in a temporary sibling, swapped in only on success (sphnn.outputs)
-        with staged_dir(out / n, force=force, known=known,
-                        command=f"sphnn reproduce {n}") as folder:
-            ctx = Context(name=n, out=folder, profile=profile, seed=seed,
-                          overrides=dict(overrides or {}), progress=progress)
-            module = importlib.import_module(f".{EXPERIMENTS[n]}", __name__)
-            start = time.perf_counter()
-            result = module.run(ctx)
-            result.config = {"experiment": n, "profile": profile, "seed": seed,
-                             "overrides": dict(overrides or {}), **result.config}
-            result.metrics["wall_time_s"] = round(time.perf_counter() - start, 2)
-            write_experiment(n, folder, result)
-        folder = out / n
-        held = sum(c.holds is True for c in result.claims)
-        log(f"{n}: {held}/{len(result.claims)} claims held, "
-            f"{result.metrics['wall_time_s']:.0f} s → {folder / 'report.md'}")
+    job = functools.partial(_run_one, out=out, force=force, known=known, profile=profile,
+                            seed=seed, overrides=dict(overrides or {}), progress=progress)
+    if backend != "serial" and len(names) > 1:
+        from ..fanout import map_jobs
+
+        lines = map_jobs(job, names, backend=backend)
+    else:
+        lines = []
+        for n in names:
+            lines.append(job(n))
+            log(lines[-1])
+    if backend != "serial" and len(names) > 1:
+        for line in lines:
+            log(line)
     return write_index(out)
+
+
+def _run_one(n, *, out, force, known, profile, seed, overrides, progress) -> str:
+    # built in a temporary sibling, swapped in only on success (sphnn.outputs)
+    with staged_dir(out / n, force=force, known=known,
+                    command=f"sphnn reproduce {n}") as folder:
+        ctx = Context(name=n, out=folder, profile=profile, seed=seed,
+                      overrides=dict(overrides), progress=progress)
+        module = importlib.import_module(f".{EXPERIMENTS[n]}", __name__)
+        start = time.perf_counter()
+        result = module.run(ctx)
+        result.config = {"experiment": n, "profile": profile, "seed": seed,
+                         "overrides": dict(overrides), **result.config}
+        result.metrics["wall_time_s"] = round(time.perf_counter() - start, 2)
+        write_experiment(n, folder, result)
+    folder = out / n
+    held = sum(c.holds is True for c in result.claims)
+    return (f"{n}: {held}/{len(result.claims)} claims held, "
+            f"{result.metrics['wall_time_s']:.0f} s → {folder / 'report.md'}")
 
 
 __all__ = ["EXPERIMENTS", "Claim", "Context", "Result", "reproduce", "resolve"]

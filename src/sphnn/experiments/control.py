@@ -66,11 +66,14 @@ def _mass_spring(ctx: Context):
     rep = lyapunov_check(closed, V, region=(jnp.array([-2.0, -2.0]), jnp.array([2.0, 2.0])),
                          key=ctx.key(2), x0=jnp.array([1.5, 0.0]), t1=20.0, dt=dt,
                          n_paths=min(paths, 2000), save_every=round(0.1 / dt))
+    band = 2.58 * H.std(0, ddof=1) / math.sqrt(paths)
     fig = cplots.curve(
         ctx.figures / "mass_spring_stationary.png", t,
-        {"Monte Carlo E[H(X_t)]": H.mean(0)}, xlabel="time t", ylabel="E[H]",
+        {"Monte Carlo E[H(X_t)] (99% band)": H.mean(0)}, xlabel="time t", ylabel="E[H]",
         title="damping injection u = −k y on the noisy mass-spring",
-        hlines={f"closed form (Lyapunov eq.) {EH_exact:.4g}": EH_exact})
+        bands={"Monte Carlo E[H(X_t)] (99% band)": (H.mean(0) - band, H.mean(0) + band)},
+        hlines={f"closed form (Lyapunov eq.) {EH_exact:.4g}": EH_exact,
+                f"lyapunov_check d/c = {rep.level:.4g}": rep.level})
     return {"gamma": gamma, "sigma": sigma, "k": k, "EH_exact": EH_exact, "EH_mc": EH_mc,
             "EH_se": se, "z": (EH_mc - EH_exact) / se, "c": rep.c, "d": rep.d,
             "level": rep.level, "level_rel_err": abs(rep.level - EH_exact) / EH_exact,
@@ -112,8 +115,8 @@ def _sampled_data(ctx: Context):
 
 
 def run(ctx: Context) -> Result:
-    sigmas = [float(s) for s in ctx.setting("sigmas", [0.0, 0.004, 0.007, 0.01],
-                                            [0.0, 0.004, 0.007, 0.01])]
+    sigmas = [float(s) for s in ctx.setting("sigmas", [0.0, 0.003, 0.006, 0.009],
+                                            [0.0, 0.003, 0.006, 0.009])]
     paths = ctx.setting("paths", 400, 2000)
     t1 = ctx.setting("t1", 10.0, 10.0)
     dt = ctx.setting("dt", 0.01, 0.005)
@@ -172,7 +175,7 @@ def run(ctx: Context) -> Result:
     if "nn" in infos:
         h = infos["nn"]["history"]
         figs.append(cplots.curve(
-            ctx.figures / "nn_training.png", np.arange(len(h["loss"])) * 10,
+            ctx.figures / "nn_training.png", np.asarray(h["step"]),
             {"decrease loss ℓ(θ)": h["loss"]}, xlabel="optimiser step", ylabel="loss",
             title="neural gradient field: E max(0, L V + cV − d)", logy=True))
 

@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import nn, plots
-from ..nn.losses import rk4_step
+from ..solve import solve
 from ..systems import duffing
 from .arm import (
     CURVE_STYLES,
@@ -62,21 +62,15 @@ DESAI_STATE_MSE = 3.50e-4  # Desai et al. (2021), PHNN on the forced Duffing
 
 
 # ----------------------------------------------------------------- Poincaré
-def strobe(field, x0, *, period: float, n_periods: int, steps_per_period: int,
-           skip: int) -> np.ndarray:
-    """States at ``t = k·period`` for ``k = skip … n_periods`` (RK4, fixed step),
-    ``(n_periods − skip, P, n)``."""
-    h = period / steps_per_period
-    step = jax.vmap(lambda t, x: rk4_step(field, t, x, h), in_axes=(None, 0))
-
-    def one_period(x, k):
-        t0 = k * period
-        x, _ = jax.lax.scan(lambda y, j: (step(t0 + j * h, y), None), x,
-                            jnp.arange(steps_per_period))
-        return x, x
-
-    _, xs = jax.lax.scan(one_period, x0, jnp.arange(n_periods))
-    return np.asarray(xs[max(0, skip - 1):])
+def strobe(system, x0, *, period: float, n_periods: int, steps_per_period: int,
+           skip: int, control=None) -> np.ndarray:
+    """States at ``t = k·period`` for ``k = skip … n_periods`` of ``system``'s
+    noise-free flow (RK4 through :func:`sphnn.solve`, ``steps_per_period`` steps
+    a period), ``(n_periods − skip, P, n)``; non-finite paths stay NaN."""
+    sol = solve(system.noise_free(), x0, n_periods * period, period / steps_per_period,
+                scheme="rk4", control=control, save_every=steps_per_period,
+                keep_increments=False)
+    return np.asarray(sol.x[:, 1:].swapaxes(0, 1)[max(0, skip - 1):])
 
 
 def tv_distance(a, b, bounds, bins: int = 24) -> float:
@@ -388,15 +382,15 @@ def _chaotic_part(ctx: Context, figs: list) -> tuple[dict, dict, list]:
     r = nn.fit(model, train, nn.qp_loss, val_data=val, steps=steps, lr=lr,
                eval_every=max(1, steps // 20), seed=ctx.seed, progress=ctx.progress)
     learned = r.model
-    learned_field = lambda t, x: learned.drift(t, x) + jnp.stack([0.0 * t, u(t)])
+    forcing = lambda t, x: jnp.reshape(u(t), (1,))
 
     x0a = sampler(ctx.key(32), n_ic, 2)
     x0b = sampler(ctx.key(33), n_ic, 2)
     kw = dict(period=period, n_periods=n_periods, steps_per_period=spp, skip=skip)
     start = time.perf_counter()
-    truth = _finite_points(strobe(system.drift, x0a, **kw))
-    truth_b = _finite_points(strobe(system.drift, x0b, **kw))
-    model_pts = _finite_points(strobe(learned_field, x0a, **kw))
+    truth = _finite_points(strobe(system, x0a, **kw))
+    truth_b = _finite_points(strobe(system, x0b, **kw))
+    model_pts = _finite_points(strobe(learned.as_system(), x0a, control=forcing, **kw))
     strobe_seconds = time.perf_counter() - start
     lo, hi = truth.min(0), truth.max(0)
     pad = 0.05 * (hi - lo)

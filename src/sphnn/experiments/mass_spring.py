@@ -38,7 +38,6 @@ floor of any drift fitted to one-step increments at this ``Δt``.
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -49,15 +48,6 @@ from ..simulate import simulate
 from ..structure import as_dense
 from ..systems import mass_spring
 from .base import Claim, Context, Result
-
-
-class _Flow(eqx.Module):
-    """The noise-free flow of a stochastic model (its Itô drift as an ODE)."""
-
-    model: eqx.Module
-
-    def drift(self, t, x):
-        return self.model.drift(t, x)
 
 
 def grid_states(half_width: float, n: int):
@@ -185,7 +175,7 @@ def run(ctx: Context) -> Result:
     truth = ev.x
     X = ev_sde.x.reshape(-1, 2)
     Xg = grid_states(1.0, grid_n)
-    flows = {k: nn.rollout(m if not m.is_stochastic else _Flow(m), x0, t)
+    flows = {k: nn.flow(m.as_system(), x0, t)
              for k, m in models.items()}
     H = jax.vmap(jax.vmap(det_sys.hamiltonian))
     H_truth = np.asarray(H(truth))

@@ -85,13 +85,6 @@ class FreePHNNSDE(eqx.Module):
                    name="FreePHNNSDE", params=dict(model="FreePHNNSDE"), validate=False)
 
 
-class _Flow(eqx.Module):
-    model: eqx.Module
-
-    def drift(self, t, x):
-        return self.model.drift(t, x)
-
-
 def energy_drift(H, window: int) -> dict:
     """Drift of the energies ``H (P, T)``: first- vs last-window means, and the
     largest deviation from ``H(0)``, aggregated over the ``P`` initial states
@@ -164,7 +157,7 @@ def run(ctx: Context) -> Result:
     ev = nn.generate(det_sys, n_eval, t_long, dt, key=ctx.key(8), x0=x0)
     t = np.asarray(ev.t[0])
     H = jax.vmap(jax.vmap(det_sys.hamiltonian))
-    flows = {k: nn.rollout(_Flow(m) if m.is_stochastic else m, x0, t)
+    flows = {k: nn.flow(m.as_system(), x0, t)
              for k, m in models.items()}
     window = max(1, round(2 * np.pi / dt))
     H_truth = np.asarray(H(ev.x))

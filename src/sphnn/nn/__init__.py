@@ -16,11 +16,15 @@ from .evaluate import (
                        drift_error,
                        energy_mse,
                        evaluate,
+                       flow,
                        law_comparison,
                        mae_over_time,
                        rollout,
                        state_mse,
 )
+from .excitation import FilteredNoise, Multisine, Steps
+from .guidelines import coisotropy_residual, fit_coisotropic, generator_penalty
+from .likelihood import ekf_likelihood, kalman_filter_loss, observed_only
 from .losses import (
                        LOSSES,
                        Loss,
@@ -33,14 +37,22 @@ from .losses import (
                        ver_loss,
 )
 from .models import HNN, MODELS, PHNN, LearnedModel, MLPField, Separable, StochasticPHNN
+from .ported import NetworkModel, PortedPHNN, spring_network, transition_loss
+from .splitting import splitting_likelihood
+from .stochastic_layers import StochasticMLP, with_layer_noise
 from .train import CheckpointError, FitResult, fit, load, save
 
 __all__ = [
     "HNN", "LOSSES", "MODELS", "PHNN", "Batch", "CheckpointError", "Dataset", "FitResult",
     "LearnedModel", "Loss", "MLPField", "Separable", "StochasticPHNN", "coisotropy_penalty",
     "default_loss", "diffusion_error", "drift_diffusion_loss", "drift_error", "energy_mse",
-    "evaluate", "fit",
+    "evaluate", "fit", "flow",
     "gaussian_nll_loss", "generate", "law_comparison", "load", "load_trajectories",
     "mae_over_time", "make_batch", "qp_loss", "rk4_loss", "rollout",
     "rollout_loss", "sample_indices", "save", "state_mse", "uniform", "ver_loss",
+    "FilteredNoise", "Multisine", "NetworkModel", "PortedPHNN", "Steps", "spring_network",
+    "transition_loss",
 ]
+__all__ += ["StochasticMLP", "coisotropy_residual", "ekf_likelihood", "fit_coisotropic",
+            "generator_penalty", "kalman_filter_loss", "observed_only", "splitting_likelihood",
+            "with_layer_noise"]

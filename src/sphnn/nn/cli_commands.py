@@ -19,7 +19,7 @@ from ..outputs import staged_output
 MODELS = ("phnn", "stochastic-phnn", "mlp", "hnn")
 STOCHASTIC_MODELS = ("stochastic-phnn",)
 DEPRECATED_MODELS = {"sphnn": "stochastic-phnn"}
-LOSSES = ("qp", "dd", "ver", "rk4", "nll")
+LOSSES = ("qp", "dd", "ver", "rk4", "nll", "rollout", "ekf", "split")
 DISSIPATION = ("momenta", "full", "none")
 PAPER_LAM = 100.0  # λ of the paper's (uncentred) drift-diffusion loss
 NOISY_ROUGHNESS = 0.1  # increments this rough are noise, not a smooth flow sampled
@@ -79,6 +79,29 @@ def _build_model(kind: str, n: int, *, width: int, depth: int, force: bool, t_sc
     raise ValueError(f"--model must be one of {list(MODELS)}, got {kind!r}")
 
 
+def _ported(net, inputs: str, data, model: str, *, width, depth, structure, key):
+    """``net``'s skeleton with an input port (``sphnn train --inputs``)."""
+    from .ported import PortedPHNN
+
+    if data.u is None:
+        raise ValueError("--inputs needs recorded inputs: a data file with input columns "
+                         "(u, u1.., or --input-columns NAMES) or an .npz with an array u")
+    if model not in ("phnn", "stochastic-phnn"):
+        raise ValueError(f"--inputs needs --model phnn or stochastic-phnn, got {model!r}")
+    G = inputs
+    if inputs not in ("default", "learned"):
+        try:
+            G = json.loads(inputs)
+        except json.JSONDecodeError:
+            raise ValueError(f"--inputs must be 'default', 'learned' or a JSON matrix such as "
+                             f"'[[0], [1]]', got {inputs!r}") from None
+    opts = dict(structure or {}) if model == "stochastic-phnn" else {
+        k: v for k, v in (structure or {}).items() if k == "hamiltonian"}
+    return PortedPHNN(data.state_dim, G=G, input_dim=data.u.shape[-1],
+                      stochastic=model == "stochastic-phnn", width=width, depth=depth, key=key,
+                      **opts)
+
+
 def structure_options(n: int, *, dissipation: str = "momenta", separable: bool = False,
                       kinetic: str = "quadratic", mass: float | None = None) -> dict:
     """The known structure ``sphnn train`` imposes, as :class:`StochasticPHNN`
@@ -121,6 +144,10 @@ def _build_loss(kind: str, *, lam: float, alpha: float, lam_E: float, period: fl
         return losses.rk4_loss
     if kind == "nll":
         return losses.gaussian_nll_loss()
+    if kind == "rollout":  # training by simulation through sphnn.solve, windows of 1 time unit
+        return losses.rollout_loss()
+    if kind in ("ekf", "split"):  # transition likelihoods right at coarse Δt (issue 12)
+        return losses.LOSSES[kind]()
     raise ValueError(f"--loss must be one of {list(LOSSES)}, got {kind!r}")
 
 
@@ -194,15 +221,10 @@ def _noise_notes(data, net, *, loss: str, centred: bool, names, log) -> list[str
 
 
 def _state_names(n: int, meta: dict) -> list[str]:
+    from ..tabular import state_names
+
     cols = (meta.get("columns") or {}).get("state")
-    if cols and len(cols) == n:
-        return list(cols)
-    if n == 2:
-        return ["q", "p"]
-    if n % 2 == 0:
-        d = n // 2
-        return [f"q{i + 1}" for i in range(d)] + [f"p{i + 1}" for i in range(d)]
-    return [f"x{i + 1}" for i in range(n)]
+    return list(cols) if cols and len(cols) == n else state_names(n)
 
 
 def eval_key(seed: int):
@@ -240,7 +262,7 @@ def train(
     lam_E: float = 1.0,
     centred: bool | None = None,
     coisotropic: bool = False,
-    dissipation: str = "momenta",
+    dissipation: str | None = None,
     separable: bool = False,
     kinetic: str = "quadratic",
     mass: float | None = None,
@@ -248,6 +270,7 @@ def train(
     x64: bool = False,
     overwrite: bool = False,
     progress: bool | None = None,
+    inputs: str | None = None,
     log=print,
 ) -> dict:
     """Generate (``system``) or load (``data_file``, read with the CSV
@@ -256,7 +279,12 @@ def train(
 
     Unset options take the defaults of :mod:`sphnn.nn.defaults`: for a
     stochastic model the centred drift–diffusion loss (``λ = 1``) on batches of
-    4096; for a deterministic one ``qp`` on batches of 256."""
+    4096; for a deterministic one ``qp`` on batches of 256.
+
+    ``inputs``: learn a part with an input port from the recorded inputs
+    (:class:`sphnn.nn.PortedPHNN`): ``"default"`` (``G = [0; I]``),
+    ``"learned"`` or a JSON matrix ``G``; with ``system`` the data are
+    generated under a multisine excitation."""
     from .. import enable_x64
     from .. import systems as registry
     from . import defaults
@@ -301,8 +329,9 @@ def train(
         sampler = uniform(d.low, d.high)
         log(f"data: {system} {params or ''}: {n_traj} trajectories (+{n_test} test), "
             f"x0 ~ U[{d.low:g}, {d.high:g}]^{sys.state_dim}, t in [0, {t1:g}], dt = {dt:g}")
-        data = generate(sys, n_traj, t1, dt, key=k_data, x0=sampler)
-        test = generate(sys, n_test, t1, dt, key=k_test, x0=sampler)
+        exc = "multisine" if inputs is not None else None
+        data = generate(sys, n_traj, t1, dt, key=k_data, x0=sampler, excitation=exc)
+        test = generate(sys, n_test, t1, dt, key=k_test, x0=sampler, excitation=exc)
         train_set, val_set = data.split((0.8, 0.2), seed=seed)
         period = d.period
         if force is None:
@@ -319,10 +348,18 @@ def train(
             f"{data.state_dim} states {_state_names(data.state_dim, data.meta)}; split "
             f"{train_set.n_traj}/{val_set.n_traj}/{test.n_traj}; derivatives "
             f"{data.meta.get('derivatives')}")
-        if data.u is not None:
+        if data.u is not None and inputs is None:
             log(f"warning: the input columns {data.meta['columns']['input']} were read, but the "
                 f"models learn a force F(t) (--force), not a response to measured inputs: "
                 f"training ignores them")
+    if model in ("mlp", "hnn") and (separable or mass is not None):
+        raise ValueError(f"--separable/--mass need a port-Hamiltonian model (phnn or "
+                         f"stochastic-phnn), got --model {model}")
+    if dissipation is None:  # friction on the momenta when x = (q, p), else any PSD R
+        dissipation = "momenta" if data.state_dim % 2 == 0 else "full"
+    elif model != "stochastic-phnn":
+        raise ValueError(f"--dissipation applies to --model stochastic-phnn (the PHNN's "
+                         f"damping acts on the momenta by construction), got --model {model}")
     structure = (structure_options(data.state_dim, dissipation=dissipation,
                                    separable=separable, kinetic=kinetic, mass=mass)
                  if model == "stochastic-phnn" else
@@ -332,6 +369,9 @@ def train(
     net = _build_model(model, data.state_dim, width=width, depth=depth, force=force,
                        t_scale=max(data.horizon, 1e-12), coisotropic=coisotropic, key=k_model,
                        structure=structure)
+    if inputs is not None:
+        net = _ported(net, inputs, data, model, width=width, depth=depth, structure=structure,
+                      key=k_model)
     objective = _build_loss(loss, lam=lam, alpha=alpha, lam_E=lam_E, period=period,
                             centred=centred)
     notes = _noise_notes(train_set, net, loss=loss, centred=centred,
@@ -355,7 +395,13 @@ def train(
     log(result.message + f" in {result.train_time:.1f} s")
     train_set.save(out / "train.npz", overwrite=True)
     test.save(out / "test.npz", overwrite=True)
-    metrics = evaluate(result.model, test, sys, key=eval_key(seed))
+    if inputs is None:
+        metrics = evaluate(result.model, test, sys, key=eval_key(seed))
+    else:  # the rollout metrics of evaluate() know no inputs: the loss on the test data
+        from .data import make_batch, sample_indices
+
+        metrics = {"test_loss": float(objective(result.model, make_batch(
+            test, *sample_indices(test)))), "inputs": inputs}
     metrics["train_time_s"] = result.train_time
     metrics["best_val_loss"] = result.best_val_loss
     metrics["stopped"] = result.stopped

@@ -199,6 +199,7 @@ def generate(
     scheme: str = "euler_maruyama",
     integrator: str = "rk4",
     rtol: float | None = None,
+    excitation=None,
 ) -> Dataset:
     """Trajectories of ``system`` on ``[t0, t1]`` sampled every ``dt``.
 
@@ -219,6 +220,10 @@ def generate(
         [0, 30]). ``integrator="diffrax"`` uses Diffrax's adaptive ``Tsit5`` to
         ``rtol`` (1e-10 in float64) instead (slower to compile).
     scheme: the SDE scheme for a stochastic system.
+    excitation: drive the system's input port with a signal
+        (:class:`sphnn.nn.excitation.Multisine`, ``FilteredNoise``, ``Steps`` or
+        their name), one realisation per trajectory, recorded as ``u (N, T, m)``;
+        derivatives are then forward differences (stochastic) or ``f(x, u)``.
 
     The derivatives ``dx`` are the exact vector field at the true states for a
     deterministic system, forward finite differences of the observed states
@@ -248,7 +253,14 @@ def generate(
         "measurement_noise": float(measurement_noise),
         "key": np.asarray(jax.random.key_data(key)).tolist(),
     }
-    if system.is_stochastic:
+    us = None
+    if excitation is not None:  # one realisation per trajectory, passed as control=
+        from .excitation import drive
+
+        xs, us, dxs, energy, more = drive(system, excitation, X0, t0, t1, dt, key=k_path,
+                                          substeps=substeps, scheme=scheme)
+        info.update(more)
+    elif system.is_stochastic:
         substeps = 10 if substeps is None else int(substeps)
         traj = simulate(system, X0, t1, dt / substeps, key=k_path, scheme=scheme,
                         save_every=substeps, t0=t0, keep_increments=False, progress=False)
@@ -277,7 +289,7 @@ def generate(
     if not bool(jnp.all(jnp.isfinite(xs))):
         raise ValueError("generate: the simulated states contain NaN/Inf; try a smaller dt")
     T = jnp.broadcast_to(ts, (n_traj, ts.shape[0]))
-    return Dataset(T, xs, dxs, energy, meta=info)
+    return Dataset(T, xs, dxs, energy, meta=info, u=us)
 
 
 @eqx.filter_jit
@@ -300,7 +312,8 @@ class Batch(eqx.Module):
     rollout losses, windows ``(K, L+1, n)`` of consecutive states starting at
     the first ``K`` samples, with their start times ``window_t (K,)``;
     ``progress`` is the fraction of training done (1 for validation), which
-    lets a loss ramp a term in (e.g. the VER rollout)."""
+    lets a loss ramp a term in (e.g. the VER rollout); ``u (B, m)`` the
+    recorded input at ``t`` (held over the transition), when the data has one."""
 
     t: Float[Array, " B"]
     x: Float[Array, "B n"]
@@ -311,6 +324,7 @@ class Batch(eqx.Module):
     window: Float[Array, "K L n"] | None = None
     window_t: Float[Array, " K"] | None = None
     progress: Float[Array, ""] | float = 1.0
+    u: Float[Array, "B m"] | None = None
 
 
 def sample_indices(data: Dataset, window: int = 0) -> tuple[Int[Array, " S"], Int[Array, " S"]]:
@@ -342,6 +356,7 @@ def make_batch(data: Dataset, i, k, window: int = 0, n_windows: int = 0,
         dx=None if data.dx is None else data.dx[i, k],
         energy=None if data.energy is None else data.energy[i, k],
         window=win, window_t=win_t, progress=progress,
+        u=None if data.u is None else data.u[i, k],
     )
 
 

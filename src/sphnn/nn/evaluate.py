@@ -169,7 +169,7 @@ def law_comparison(model, data: Dataset, *, key: PRNGKeyArray, paths_per_state: 
     x0, group = np.unique(x[:, 0], axis=0, return_inverse=True)
     group = np.asarray(group).reshape(-1)
     S = x0.shape[0]
-    k_model, k_true = jax.random.split(key)
+    k_model, k_true = key, jax.random.fold_in(key, 1)
     xs = np.asarray(rollout(model, jnp.asarray(x0), t, key=k_model,
                             paths_per_state=paths_per_state, sde_substeps=substeps),
                     dtype=np.float64)
@@ -212,7 +212,7 @@ def drift_error(model, system, x: Float[Array, "k n"], t: float = 0.0) -> dict:
 
 
 def evaluate(model, test: Dataset, system=None, *, key: PRNGKeyArray | None = None,
-             paths_per_state: int = 20) -> dict:
+             paths_per_state: int = 100) -> dict:
     """Roll the model out from the test initial states on the test time grid and
     report ``state_mse``, ``energy_mse`` (when the true system is known),
     ``mae`` (the time-averaged MAE) and ``mae_t`` (``(T, n)`` as a list); with a
@@ -221,7 +221,9 @@ def evaluate(model, test: Dataset, system=None, *, key: PRNGKeyArray | None = No
     state, against the system when known), ``mean_state_mse`` (the model's mean
     path against the true one, or the data) and, with a known system,
     ``sigma`` (see :func:`diffusion_error`). The same ``key`` gives the same
-    numbers."""
+    numbers. ``paths_per_state`` sets the Monte Carlo floor of the law errors:
+    two variance estimates from ``P`` paths each differ by about ``2/√P`` of the
+    variance (0.2 at the default 100) even for a perfect model."""
     t = test.t[0]
     if not np.allclose(np.asarray(test.t), np.asarray(t)[None]):
         raise ValueError("evaluate needs all test trajectories on the same time grid")

@@ -64,8 +64,18 @@ def _need(batch: Batch, field: str, loss: str):
     return value
 
 
-def _drift(model, t, x):
+def _drift(model, t, x, u=None):
+    """``f_θ(t, x)``, or ``f_θ(t, x, u)`` for a model with an input port
+    (``model.has_inputs``) when the batch carries the recorded inputs."""
+    if u is not None and getattr(model, "has_inputs", False):
+        return jax.vmap(model.drift)(t, x, u)
     return jax.vmap(model.drift)(t, x)
+
+
+def _no_inputs(model, batch: Batch, loss: str):
+    if batch.u is not None and getattr(model, "has_inputs", False):
+        raise ValueError(f"{loss} simulates the model without the recorded inputs u; for data "
+                         "with inputs use qp_loss, drift_diffusion_loss or gaussian_nll_loss")
 
 
 def _diffusion(model, t, x, loss):
@@ -80,7 +90,7 @@ def _diffusion(model, t, x, loss):
 # ---------------------------------------------------------------- L_qp
 def _qp(model, batch):
     dx = _need(batch, "dx", "qp_loss")
-    r = _drift(model, batch.t, batch.x) - dx
+    r = _drift(model, batch.t, batch.x, batch.u) - dx
     return jnp.mean(jnp.sum(r**2, axis=-1))
 
 
@@ -107,7 +117,7 @@ def drift_diffusion_loss(lam: float = 1.0, alpha: float = 0.0, *, centred: bool 
     def fn(model, batch):
         dt = batch.dt
         dX = batch.x_next - batch.x
-        f = _drift(model, batch.t, batch.x)
+        f = _drift(model, batch.t, batch.x, batch.u)
         S = _diffusion(model, batch.t, batch.x, "drift_diffusion_loss")
         r = dX - f * dt[:, None]
         drift = jnp.sum(r**2, -1) / dt
@@ -134,7 +144,7 @@ def gaussian_nll_loss(jitter: float = 1e-8) -> Loss:
     def fn(model, batch):
         dt = batch.dt
         n = batch.x.shape[-1]
-        f = _drift(model, batch.t, batch.x)
+        f = _drift(model, batch.t, batch.x, batch.u)
         S = _diffusion(model, batch.t, batch.x, "gaussian_nll_loss")
         cov = (jnp.einsum("bik,bjk->bij", S, S) + jitter * jnp.eye(n)) * dt[:, None, None]
         r = batch.x_next - batch.x - f * dt[:, None]
@@ -193,7 +203,9 @@ def ver_loss(lam_E: float = 1.0, *, period: float = 2 * jnp.pi, n_rollouts: int 
 
     def fn(model, batch):
         dx = _need(batch, "dx", "ver_loss")
-        r = _drift(model, batch.t, batch.x) - dx
+        if rollout_weight:
+            _no_inputs(model, batch, "ver_loss's rollout")
+        r = _drift(model, batch.t, batch.x, batch.u) - dx
         total = jnp.mean(jnp.sum(r**2, -1))
         if lam_E and not _no_energy(model):
             h = _need(batch, "energy", "ver_loss")
@@ -240,6 +252,7 @@ def coisotropy_penalty(lam: float = 1.0) -> Loss:
 
 # ---------------------------------------------------------- embedded RK4
 def _rk4(model, batch):
+    _no_inputs(model, batch, "rk4_loss")
     system = model.as_system().noise_free()
     pred = jax.vmap(lambda t, x, h: _rollout(system, x, t, h, 1, RK4())[0, -1])(
         batch.t, batch.x, batch.dt)
@@ -282,6 +295,7 @@ def rollout_loss(period: float = 1.0, *, n_windows: int = 16, substeps: int = 4,
 
     def fn(model, batch):
         win = _need(batch, "window", "rollout_loss")
+        _no_inputs(model, batch, "rollout_loss")
         L = win.shape[1] - 1
         h = batch.dt[: win.shape[0]]
         system = model.as_system()
@@ -313,8 +327,19 @@ def rollout_loss(period: float = 1.0, *, n_windows: int = 16, substeps: int = 4,
                 period=float(period), n_windows=int(n_windows))
 
 
+def _coarse(name: str):
+    # The coarse-sampling likelihoods import Loss from here: looked up lazily.
+    def build(**kw):
+        from . import likelihood, splitting
+
+        return {"ekf": likelihood.ekf_likelihood, "kalman": likelihood.kalman_filter_loss,
+                "split": splitting.splitting_likelihood}[name](**kw)
+    return build
+
+
 LOSSES = {"qp": lambda **kw: qp_loss, "dd": drift_diffusion_loss, "ver": ver_loss,
-          "nll": gaussian_nll_loss, "rk4": lambda **kw: rk4_loss, "rollout": rollout_loss}
+          "nll": gaussian_nll_loss, "rk4": lambda **kw: rk4_loss, "rollout": rollout_loss,
+          "ekf": _coarse("ekf"), "split": _coarse("split"), "kalman": _coarse("kalman")}
 
 __all__ = ["LOSSES", "Loss", "coisotropy_penalty", "drift_diffusion_loss", "gaussian_nll_loss",
            "qp_loss", "rk4_loss", "rollout_loss", "ver_loss"]

@@ -480,7 +480,8 @@ class StochasticPHNN(LearnedModel):
                  coisotropic: bool = False, convention: str | None = None, eps: float = 1e-12,
                  init_noise: float = 0.1, init_damping: float = 0.1, t_scale: float = 1.0,
                  hamiltonian: Separable | dict | None = None, R_mask=None, R_known=None,
-                 noise_mask=None, noise_known=None, key: PRNGKeyArray | None = None):
+                 noise_mask=None, noise_known=None, stochastic_layers: bool = False,
+                 key: PRNGKeyArray | None = None):
         n = int(state_dim)
         kH, kL, kA, kF, kS = jax.random.split(_key(key), 5)
         self.n = n
@@ -546,6 +547,12 @@ class StochasticPHNN(LearnedModel):
         else:
             self.S_param = (jnp.full((n,), init_noise) if diffusion == "diagonal"
                             else init_noise * jnp.eye(n, m))
+        if stochastic_layers:  # SE-SNN layers for the H_θ and Σ_θ networks (Appendix A)
+            from .stochastic_layers import se_snn_networks
+
+            self.H_net, self.S_param = se_snn_networks(
+                self.H_net, self.S_param, n=n, width=width, depth=depth,
+                activation=_ACTIVATIONS[activation], key=kH)
         self.coisotropic = bool(coisotropic)
         if convention is None:
             convention = "stratonovich" if coisotropic else "ito"
@@ -562,7 +569,8 @@ class StochasticPHNN(LearnedModel):
             convention=convention, eps=self.eps, init_noise=init_noise,
             init_damping=init_damping, t_scale=self.t_scale, hamiltonian=H_spec,
             R_mask=_as_list(self.R_pattern), R_known=_as_list(self.R_fixed),
-            noise_mask=_as_list(self.S_pattern), noise_known=_as_list(self.S_fixed)))
+            noise_mask=_as_list(self.S_pattern), noise_known=_as_list(self.S_fixed),
+            stochastic_layers=bool(stochastic_layers)))
 
     @property
     def is_stochastic(self) -> bool:

@@ -365,7 +365,8 @@ def _check_needs(loss: Loss, data: Dataset, what: str):
 def _arrays(data: Dataset) -> Dataset:
     return Dataset(jnp.asarray(data.t), jnp.asarray(data.x),
                    None if data.dx is None else jnp.asarray(data.dx),
-                   None if data.energy is None else jnp.asarray(data.energy), meta={})
+                   None if data.energy is None else jnp.asarray(data.energy), meta={},
+                   u=None if data.u is None else jnp.asarray(data.u))
 
 
 def _tree_finite(tree):

@@ -104,37 +104,181 @@ def control_port_noise(system, x, u, dWc):
     return system.control_noise * matvec(system.G_at(x), u * dWc)
 
 
-def newton_solve(scheme, F, y0, args):
+#: The stage solvers of :class:`AbstractImplicitScheme` (``iteration=``).
+ITERATIONS = ("auto", "simplified", "newton", "krylov", "picard", "fixed_point")
+#: Unknowns up to which ``iteration="auto"`` factors a dense Newton matrix.
+DENSE_LIMIT = 256
+
+
+def resolve_iteration(scheme, size: int) -> str:
+    """The iteration ``"auto"`` stands for: the simplified Newton with a dense
+    matrix up to :data:`DENSE_LIMIT` unknowns, the matrix-free Newton–Krylov above."""
+    if scheme.iteration != "auto":
+        return scheme.iteration
+    return "simplified" if size <= DENSE_LIMIT else "krylov"
+
+
+def newton_solve(scheme, F, y0, args, jacobian=None, inverse=False):
     """Solve ``F(y, args) = 0`` with the scheme's iteration and tolerance;
     returns ``(y, converged)``.
 
-    ``iteration="newton"``: :class:`optimistix.Newton`, differentiated by the
-    implicit function theorem (``optimistix.ImplicitAdjoint``: one linear solve
-    with the transposed Newton matrix per step of the reverse pass, never an
-    unrolled iteration). ``"fixed_point"``: ``max_steps`` Picard iterations
-    ``y ← y − F(y)`` (the stage map ``Z ← A K(Z)``), differentiated through the
-    iterations; it converges when ``h·Lip(f)`` is small (a contraction), and
-    ``converged`` reports whether ``|F(y)| ≤ atol`` at the end."""
+    - ``"simplified"``: the simplified Newton method ``y ← y − M⁻¹F(y)`` with one
+      matrix ``M ≈ ∂F/∂y`` per solve, factored (inverted) once and reused by every
+      iteration: ``jacobian()`` when the scheme supplies a cheap one (the Gauss
+      schemes: ``I − A ⊗ ∂k/∂x`` from one ``n × n`` Jacobian at the step's start,
+      Hairer–Wanner IV.8; ``inverse=True``: it returns ``M⁻¹``), else ``∂F/∂y``
+      at the predictor. Linear convergence at a
+      rate ``O(h)``; stops on ``|Δy| ≤ atol + rtol |y|``.
+    - ``"newton"``: :class:`optimistix.Newton` (a fresh dense Jacobian and LU per
+      iteration; the former default).
+    - ``"krylov"``: matrix-free Newton–Krylov, :class:`optimistix.Newton` whose
+      linear systems are solved by ``lineax.GMRES`` on Jacobian-vector products
+      (no matrix is formed: for large or operator-valued systems). The Newton
+      matrix of a stage system is ``I − O(h)``, so the identity is the (cheap)
+      preconditioner and GMRES converges in a few products.
+    - ``"picard"``: fixed-point iteration ``y ← y − F(y)`` stopped by the
+      a-posteriori bound of a contraction, ``|y_k − y*| ≤ q/(1 − q) |y_k − y_{k−1}|``
+      with ``q`` the observed contraction ratio; the step is reported
+      non-convergent when ``q ≥ 1`` (no contraction: the iteration does not
+      converge there). One residual a step: the cheapest for non-stiff large
+      systems (``h Lip(f) ≪ 1``).
+    - ``"fixed_point"``: exactly ``max_steps`` Picard iterations differentiated
+      through the iterations (kept for training by simulation).
+
+    Every iteration but ``"fixed_point"`` is differentiated by the implicit
+    function theorem, ``dy = −(∂F/∂y)⁻¹ ∂F/∂θ dθ`` at the solution (one linear
+    solve with the exact Jacobian, dense or GMRES; the iterations are never
+    unrolled): ``"newton"`` and ``"krylov"`` through ``optimistix.ImplicitAdjoint``,
+    ``"simplified"`` and ``"picard"`` through the same theorem written as a
+    custom JVP (:func:`implicit_root`)."""
     tol_r = scheme.rtol if scheme.rtol is not None else default_tolerance(y0.dtype)
     tol_a = scheme.atol if scheme.atol is not None else default_tolerance(y0.dtype)
-    if scheme.iteration == "fixed_point":
+    kind = resolve_iteration(scheme, y0.size)
+    if kind == "fixed_point":
         y, _ = jax.lax.scan(lambda y, _: (y - F(y, args), None), y0, None,
                             length=scheme.max_steps)
         return y, jnp.max(jnp.abs(F(y, args))) <= tol_a + tol_r * jnp.max(jnp.abs(y))
-    solver = optx.Newton(rtol=tol_r, atol=tol_a, linear_solver=scheme.linear_solver)
+    if kind in ("simplified", "picard"):
+        fn = eqx.filter_closure_convert(F, y0, args)
+        jac = None
+        if kind == "simplified" and jacobian is not None:
+            jac = eqx.filter_closure_convert(jacobian)
+        return implicit_root(fn, jac, y0, args, kind=kind, rtol=tol_r, atol=tol_a,
+                             max_steps=scheme.max_steps, inverse=inverse)
+    linear_solver = scheme.linear_solver
+    if kind == "krylov" and isinstance(linear_solver, lx.LU):
+        linear_solver = _gmres(tol_r, tol_a)
+    solver = optx.Newton(rtol=tol_r, atol=tol_a, linear_solver=linear_solver)
     sol = optx.root_find(F, solver, y0, args, max_steps=scheme.max_steps, throw=False)
     return sol.value, sol.result == optx.RESULTS.successful
 
 
-class AbstractImplicitScheme(AbstractScheme):
-    """Shared fields of the implicit schemes: the Newton tolerance and budget.
+def _gmres(rtol, atol):
+    return lx.GMRES(rtol=rtol, atol=atol, restart=20, stagnation_iters=20, max_steps=200)
 
-    ``rtol``, ``atol``: Cauchy tolerances of the Newton iteration (``None``: 1e-12
-    in float64, 1e-5 in float32). ``max_steps``: Newton iterations before the
-    step is declared non-convergent. ``linear_solver``: the lineax solver of the
-    Newton systems (dense LU by default; e.g. ``lineax.GMRES(rtol, atol)`` for a
-    matrix-free solve of large systems). ``iteration``: ``"newton"`` (default)
-    or ``"fixed_point"`` (see :func:`newton_solve`)."""
+
+_SMALL = 16  # up to this size the inverse is written out (vectorises over paths)
+
+
+def _dense_inverse(M):
+    """``M⁻¹``: Gauss–Jordan with partial pivoting written in array operations
+    for small ``M`` (under ``vmap`` it runs vectorised across paths, where a
+    batched LAPACK call costs ~5× the whole simplified-Newton step), LAPACK above."""
+    n = M.shape[0]
+    if n > _SMALL:
+        return jnp.linalg.inv(M)
+    if n == 1:
+        return 1.0 / M
+    if n == 2:  # the adjugate: four products, no elimination
+        a, b, c, d = M[0, 0], M[0, 1], M[1, 0], M[1, 1]
+        return jnp.stack([jnp.stack([d, -b]), jnp.stack([-c, a])]) / (a * d - b * c)
+    W = jnp.concatenate([M, jnp.eye(n, dtype=M.dtype)], axis=1)
+    rows = jnp.arange(n)
+    for k in range(n):
+        mag = jnp.where(rows >= k, jnp.abs(W[:, k]), -1.0)
+        hot = rows == jnp.argmax(mag)  # the pivot row, one-hot
+        pivot_row = jnp.sum(jnp.where(hot[:, None], W, 0.0), axis=0)
+        row_k = W[k]
+        # swap rows k and the pivot row, then eliminate column k from the others
+        W = jnp.where(hot[:, None], row_k[None], W).at[k].set(pivot_row)
+        W = W.at[k].set(W[k] / W[k, k])
+        W = W - jnp.where(rows[:, None] == k, 0.0, W[:, k : k + 1] * W[k][None])
+    return W[:, n:]
+
+
+def _iterate(fn, jac, y0, args, kind, rtol, atol, max_steps, inverse):
+    """The forward loop of :func:`implicit_root` (never differentiated)."""
+    if kind == "simplified":
+        if jac is None:
+            Minv = _dense_inverse(jax.jacfwd(lambda y: fn(y, args))(y0))
+        else:
+            Minv = jac() if inverse else _dense_inverse(jac())
+        correction = lambda y: Minv @ fn(y, args)
+    else:
+        correction = lambda y: fn(y, args)
+    big = jnp.asarray(jnp.inf, y0.dtype)
+
+    def cond(c):
+        return (c[1] < max_steps) & ~c[2] & ~c[4]
+
+    def body(c):
+        y, k, _, prev, _ = c
+        d = correction(y)
+        y = y - d
+        size = jnp.max(jnp.abs(d))
+        tol = atol + rtol * jnp.max(jnp.abs(y))
+        if kind == "picard":
+            q = size / prev  # the observed contraction ratio (undefined at k = 0)
+            bound = jnp.where((k > 0) & (q < 1), q / (1 - q) * size, big)
+            done = (bound <= tol) | (size <= 0.01 * tol)
+            failed = (k > 1) & (q >= 1)
+        else:
+            done = size <= tol
+            failed = ~jnp.isfinite(size)
+        return y, k + 1, done, size, failed
+
+    y, _, done, _, _ = jax.lax.while_loop(
+        cond, body, (y0, jnp.zeros((), jnp.int32), jnp.zeros((), bool), big,
+                     jnp.zeros((), bool)))
+    return y, done
+
+
+@eqx.filter_custom_jvp
+def implicit_root(fn, jac, y0, args, *, kind, rtol, atol, max_steps, inverse=False):
+    """``(y*, converged)`` with ``fn(y*, args) = 0`` by the iteration ``kind``
+    (``"simplified"`` or ``"picard"``, see :func:`newton_solve`), differentiated by
+    the implicit function theorem (custom JVP; reverse mode transposes it)."""
+    return _iterate(fn, jac, y0, args, kind, rtol, atol, max_steps, inverse)
+
+
+@implicit_root.def_jvp
+def _implicit_root_jvp(primals, tangents, *, kind, rtol, atol, max_steps, inverse=False):
+    fn, jac, y0, args = primals
+    t_fn, _, _, t_args = tangents
+    y, converged = _iterate(fn, jac, y0, args, kind, rtol, atol, max_steps, inverse)
+    # dF/dθ · dθ at the solution (y held fixed), then dy = −(∂F/∂y)⁻¹ of it.
+    _, rhs = eqx.filter_jvp(lambda f, a: f(y, a), (fn, args), (t_fn, t_args))
+    if rhs is None:
+        return (y, converged), (jnp.zeros_like(y), None)
+    F_y = lambda v: fn(v, args)
+    if y.size <= DENSE_LIMIT:
+        dy = -jnp.linalg.solve(jax.jacfwd(F_y)(y), rhs)
+    else:
+        op = lx.JacobianLinearOperator(lambda v, _: F_y(v), y)
+        dy = -lx.linear_solve(op, rhs, _gmres(rtol, atol)).value
+    return (y, converged), (dy, None)
+
+
+class AbstractImplicitScheme(AbstractScheme):
+    """Shared fields of the implicit schemes: the stage solver and its tolerance.
+
+    ``rtol``, ``atol``: Cauchy tolerances of the iteration (``None``: 1e-12 in
+    float64, 1e-5 in float32). ``max_steps``: iterations before the step is
+    declared non-convergent. ``linear_solver``: the lineax solver of the
+    ``"newton"`` systems (dense LU by default; ``lineax.GMRES`` for a
+    matrix-free solve; ``"krylov"`` uses GMRES). ``iteration``: one of
+    :data:`ITERATIONS` (see :func:`newton_solve`); ``"auto"`` is the simplified
+    Newton up to :data:`DENSE_LIMIT` unknowns and Newton–Krylov above."""
 
     rtol: float | None = None
     atol: float | None = None
@@ -143,9 +287,9 @@ class AbstractImplicitScheme(AbstractScheme):
     iteration: str = eqx.field(default="newton", static=True)
 
     def __check_init__(self):
-        if self.iteration not in ("newton", "fixed_point"):
+        if self.iteration not in ITERATIONS:
             raise ValueError(
-                f"iteration must be 'newton' or 'fixed_point', got {self.iteration!r}")
+                f"iteration must be one of {ITERATIONS}, got {self.iteration!r}")
 
     calculus: ClassVar[str] = "stratonovich"
     implicit: ClassVar[bool] = True
@@ -160,6 +304,7 @@ class Gauss(AbstractImplicitScheme):
     """
 
     stages: int = eqx.field(default=2, static=True)
+    iteration: str = eqx.field(default="auto", static=True)
 
     name: ClassVar[str] = "gauss"
     strong_order: ClassVar[float] = 0.5
@@ -187,22 +332,52 @@ class Gauss(AbstractImplicitScheme):
             gi = system.noise_increment(ti, Xi, dW, ui)
             return h * fi + gi, (ui, fi, gi)
 
+        def stages(X):
+            # a Python loop over s ≤ 3 stages, not vmap (a vmapped stage batches
+            # small products that XLA:CPU runs far slower)
+            out = [stage(ts[i], X[i]) for i in range(s)]
+            return jnp.stack([o[0] for o in out]), jax.tree.map(
+                lambda *v: jnp.stack(v), *[o[1] for o in out])
+
         def residual(zflat, _):
             Z = zflat.reshape(s, n)
-            K, _ = jax.vmap(stage)(ts, x + Z)
-            return (Z - A @ K).reshape(-1)
+            K, _ = stages(x + Z)
+            return (Z - _combine(A, K)).reshape(-1)
+
+        def jacobian():
+            # the simplified Newton matrix M = I − A ⊗ ∂k/∂x(x), one n × n Jacobian a
+            # step, returned inverted (newton_solve's `inverse=True`)
+            Jk = jax.jacfwd(lambda X: stage(t + 0.5 * h, X)[0])(x)
+            eye = jnp.eye(n, dtype=dtype)
+            if s == 1:
+                return _dense_inverse(eye - A[0, 0] * Jk)
+            if s == 2:
+                # blocks of M are polynomials in Jk and commute: M⁻¹ = adj(M) S⁻¹ with
+                # S = I − tr(A) Jk + det(A) Jk², one n × n inverse instead of 2n × 2n
+                J2 = Jk @ Jk
+                S_inv = _dense_inverse(eye - (A[0, 0] + A[1, 1]) * Jk
+                                       + (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) * J2)
+                adj = [[eye - A[1, 1] * Jk, A[0, 1] * Jk], [A[1, 0] * Jk, eye - A[0, 0] * Jk]]
+                return jnp.block([[blk @ S_inv for blk in row] for row in adj])
+            return _dense_inverse(jnp.eye(s * n, dtype=dtype) - jnp.kron(A, Jk))
 
         K0, _ = stage(t, x)
         z0 = (c[:, None] * K0[None, :]).reshape(-1)
-        z, converged = newton_solve(self, residual, z0, None)
+        z, converged = newton_solve(self, residual, z0, None, jacobian, inverse=True)
         X = x + z.reshape(s, n)
-        K, (U, Fs, Gs) = jax.vmap(stage)(ts, X)
-        x_next = x + b @ K
-        terms = jax.vmap(lambda ti, Xi, ui, fi, gi: _stage_balance(system, ti, Xi, ui, fi, gi,
-                                                                   dW))(ts, X, U, Fs, Gs)
-        aux = {k: (h if k in _RATES else 1.0) * (b @ v) for k, v in terms.items()}
+        K, (U, Fs, Gs) = stages(X)
+        x_next = x + _combine(b[None], K)[0]
+        terms = [_stage_balance(system, ts[i], X[i], U[i], Fs[i], Gs[i], dW) for i in range(s)]
+        aux = {k: (h if k in _RATES else 1.0) * sum(b[i] * terms[i][k] for i in range(s))
+               for k in terms[0]}
         aux["converged"] = converged
         return x_next, aux
+
+
+def _combine(A, K):
+    """``A @ K`` as ``Σ_j a_ij K_j`` (scalar × vector sums: no small batched dot)."""
+    return jnp.stack([sum(A[i, j] * K[j] for j in range(K.shape[0]))
+                      for i in range(A.shape[0])])
 
 
 _RATES = ("dissipated", "supplied", "injected")

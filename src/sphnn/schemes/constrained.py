@@ -73,10 +73,13 @@ class AbstractConstrainedGauss(AbstractImplicitScheme):
             w = jnp.concatenate([h * system.grad_H(Xi), Li])
             return system.rows(ti, Xi, w, h * ui, dWn), ui
 
+        def stages(X, L):
+            return jax.vmap(stage)(ts, X, L)
+
         def residual(y, _):
             Z = y[: s * n].reshape(s, n)
             L = y[s * n :].reshape(s, k)
-            r, _ = jax.vmap(stage)(ts, x + Z, L)
+            r, _ = stages(x + Z, L)
             return jnp.concatenate([(Z - A @ r[:, :n]).reshape(-1), r[:, n:].reshape(-1)])
 
         r0, _ = stage(t, x, jnp.zeros((k,), dtype))
@@ -84,7 +87,7 @@ class AbstractConstrainedGauss(AbstractImplicitScheme):
         y, converged = newton_solve(self, residual, y0, None)
         X = x + y[: s * n].reshape(s, n)
         L = y[s * n :].reshape(s, k)
-        r, U = jax.vmap(stage)(ts, X, L)
+        r, U = stages(X, L)
         x_next = x + b @ r[:, :n]
         terms = jax.vmap(lambda Xi, Li, ui, ri: _stage_balance(system, Xi, Li / h, ui, ri, dWn))(
             X, L, U, r)

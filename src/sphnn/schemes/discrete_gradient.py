@@ -36,6 +36,8 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 
 from ..structure import matvec, rmatvec
@@ -44,8 +46,6 @@ from .collocation import AbstractImplicitScheme, newton_solve, split_increment
 
 def discrete_gradient(H, x, x_next):
     """Gonzalez's midpoint discrete gradient ``∇̄H(x, x')`` (see module docstring)."""
-    import jax
-
     delta = x_next - x
     m = 0.5 * (x + x_next)
     e = jax.grad(H)(m)
@@ -60,6 +60,8 @@ def discrete_gradient(H, x, x_next):
 class DiscreteGradient(AbstractImplicitScheme):
     """Gonzalez discrete gradient scheme (module docstring): the discrete energy
     balance holds exactly (to the Newton tolerance) for every ``H``."""
+
+    iteration: str = eqx.field(default="auto", static=True)
 
     name: ClassVar[str] = "discrete_gradient"
     strong_order: ClassVar[float] = 0.5
@@ -98,7 +100,13 @@ class DiscreteGradient(AbstractImplicitScheme):
 
         u0 = control(t, x)
         d0 = h * system.stratonovich_drift(t, x, u0) + system.noise_increment(t, x, dW, u0)
-        delta, converged = newton_solve(self, residual, d0, None)
+        def jacobian():
+            # simplified Newton matrix I − ½ ∂k/∂x(x), k = h f + B ΔW (the midpoint's)
+            Jk = jax.jacfwd(lambda z: h * system.stratonovich_drift(t + 0.5 * h, z, u0)
+                            + system.noise_increment(t, z, dW, u0))(x)
+            return jnp.eye(x.shape[0], dtype=x.dtype) - 0.5 * Jk
+
+        delta, converged = newton_solve(self, residual, d0, None, jacobian)
         rhs, (m, u, eb, Reb, a, dWs, dWc, dWn) = self._increment(
             system, t, h, x, dW, control, delta)
         x_next = x + delta

@@ -36,8 +36,7 @@ class EulerMaruyama(AbstractScheme):
     def step(self, system, t, h, x, dW, control):
         # The feedback itself goes to drift(): its ∂u/∂x enters the Itô
         # correction of the control columns (Stratonovich SDE with G(x)u(x)).
-        u = control(t, x)
-        return x + system.drift(t, x, control) * h + system.noise_increment(t, x, dW, u), {}
+        return system.euler_step(t, x, h, dW, control), {}
 
 
 class Heun(AbstractScheme):

@@ -21,6 +21,7 @@ from .mass_spring import mass_spring
 from .pendulum import pendulum
 from .robot_arm import arm_geometry, robot_arm
 from .stochastic_rotation import stochastic_rotation
+from .van_der_pol import van_der_pol
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,8 @@ REGISTRY: dict[str, SystemEntry] = {
                                "N agents on a ring, matrix-free J, R, Σ (paper §4.3)"),
     "stochastic_rotation": SystemEntry(stochastic_rotation, lambda **_: jnp.array([1.0, 0.0]),
                                        "dX = JX dt + cJX∘dW, coisotropic multiplicative noise"),
+    "van_der_pol": SystemEntry(van_der_pol, lambda **_: jnp.array([2.0, 0.0]),
+                               "q̈ − μ(1 − q²)q̇ + q = σẆ, limit cycle (not passive)"),
 }
 # constrained (DAE) systems: integrate with the constrained schemes or .reduce() them
 REGISTRY.update({
@@ -106,6 +109,7 @@ __all__ = [
     "REGISTRY", "agents_ring", "agents_ring_initial", "arm_geometry", "ball_and_beam",
     "ball_and_beam_initial", "duffing", "get",
     "initial_state", "mass_spring", "parameters", "pendulum", "robot_arm", "stochastic_rotation",
+    "van_der_pol",
 ]
 __all__ += ["Circuit", "cartesian_pendulum", "cartesian_pendulum_initial", "rc_ladder",
             "series_rlc", "series_rlc_explicit"]

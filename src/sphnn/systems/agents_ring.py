@@ -4,19 +4,34 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import lineax as lx
 
 from ..structure import PHS
+from ..structured import SeparablePHS
+
+
+def _next(v):
+    """``v_{n+1}`` (indices mod N) as two padded slices: XLA fuses a pad into the
+    consumer's loop, where ``jnp.roll``'s concatenation is a pass of its own."""
+    zero = jnp.zeros((), v.dtype)
+    N = v.shape[-1]
+    return jax.lax.pad(v, zero, [(-1, 1, 0)]) + jax.lax.pad(v[:1], zero, [(N - 1, 0, 0)])
+
+
+def _prev(v):
+    """``v_{n−1}`` (indices mod N)."""
+    zero = jnp.zeros((), v.dtype)
+    N = v.shape[-1]
+    return jax.lax.pad(v, zero, [(1, -1, 0)]) + jax.lax.pad(v[-1:], zero, [(0, N - 1, 0)])
 
 
 def ring_difference(v):
     """``(D v)_n = v_{n+1} − v_n`` (indices mod N)."""
-    return jnp.roll(v, -1) - v
+    return _next(v) - v
 
 
 def ring_difference_T(v):
     """``(Dᵀ v)_n = v_{n−1} − v_n``."""
-    return jnp.roll(v, 1) - v
+    return _prev(v) - v
 
 
 def agents_ring(N: int = 10, alpha: float = 1.0, beta: float = 0.5, sigma: float = 0.1,
@@ -38,28 +53,18 @@ def agents_ring(N: int = 10, alpha: float = 1.0, beta: float = 0.5, sigma: float
         raise ValueError(f"agents_ring needs N ≥ 2 agents, got {N}")
     if beta < 0:
         raise ValueError(f"agents_ring needs beta ≥ 0, got {beta}")
-    dtype = jnp.zeros(()).dtype
-    state = jax.ShapeDtypeStruct((2 * N,), dtype)
-    agents = jax.ShapeDtypeStruct((N,), dtype)
+    a2 = alpha**2
 
-    def J_mv(z):
-        Q, p = z[:N], z[N:]
-        return jnp.concatenate([ring_difference(p), -ring_difference_T(Q)])
+    def damping(p):
+        return beta * ring_difference_T(ring_difference(p))
 
-    def R_mv(z):
-        p = z[N:]
-        return jnp.concatenate([jnp.zeros_like(p), beta * ring_difference_T(ring_difference(p))])
-
-    def lift(w):
-        return jnp.concatenate([jnp.zeros_like(w), w])
-
-    J = lx.FunctionLinearOperator(J_mv, state)
-    R = lx.FunctionLinearOperator(R_mv, state, (lx.symmetric_tag, lx.positive_semidefinite_tag))
-    G = lx.FunctionLinearOperator(lift, agents)
-    noise = lx.FunctionLinearOperator(lambda w: sigma * lift(w), agents) if sigma else None
-    H = lambda z: 0.5 * alpha**2 * jnp.sum(z[:N] ** 2) + 0.5 * jnp.sum(z[N:] ** 2)
-    return PHS(H, J, R=R, G=G, noise=noise, name="agents_ring",
-               params=dict(N=N, alpha=alpha, beta=beta, sigma=sigma, length=length))
+    return SeparablePHS(
+        lambda Q: 0.5 * a2 * jnp.sum(Q**2), lambda p: 0.5 * jnp.sum(p**2),
+        ring_difference, ring_difference_T,
+        N, N, R_p=damping, G_p=lambda w: w, input_dim=N,
+        noise_p=(lambda w: sigma * w) if sigma else None, noise_dim=N if sigma else 0,
+        grad_V=lambda Q: a2 * Q, grad_T=lambda p: p, name="agents_ring",
+        params=dict(N=N, alpha=alpha, beta=beta, sigma=sigma, length=length))
 
 
 def agents_ring_initial(N: int = 10, length: float | None = None, **_) -> jnp.ndarray:

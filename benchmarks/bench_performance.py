@@ -1,0 +1,287 @@
+"""Performance of issue 14: structured networks and scalable implicit schemes.
+
+Three parts, each run as interleaved rounds in this one process (the machine is
+shared: every compared pair runs in the same round; best wall time and best
+process CPU time are both reported, with the load average at start and end):
+
+* **schemes**: per-step cost of the implicit schemes against a Heun step on the
+  2-D Duffing oscillator (``duffing()``, 256 paths, t ∈ [0, 10], h = 0.0125,
+  float64), each with its default stage solver (``iteration="auto"``: the
+  simplified Newton) and with the former full Newton (``iteration="newton"``),
+  plus the largest balance residual of :func:`sphnn.energy_ledger` over the run;
+* **ring**: Euler–Maruyama on ``agents_ring(N)`` (a
+  :class:`sphnn.structured.SeparablePHS`) and on the same ring assembled by
+  ``sphnn.interconnect`` from N springs, N agents and N dampers, against the
+  hand-written ``(P, N)`` scan of ``bench_simulate.py`` (same increments);
+* **ring midpoint**: the implicit midpoint rule (Picard iteration with the
+  contraction bound, and matrix-free Newton–Krylov) on the noise-free undamped
+  ``agents_ring(10⁴)`` against Euler–Maruyama on the same system, and the
+  largest ``|ΔH|`` per step.
+
+Results: ``benchmarks/results/performance.json`` and the section
+"## Performance: structured networks and implicit schemes" of
+``docs/benchmarks.md``.
+
+    .venv/bin/python benchmarks/bench_performance.py
+    .venv/bin/python benchmarks/bench_performance.py --quick          # smoke test
+    .venv/bin/python benchmarks/bench_performance.py --replot         # docs from the JSON
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import sphnn  # noqa: E402
+from benchmark_doc import cpu_name, write_section  # noqa: E402
+from sphnn.schemes import DiscreteGradient, Gauss2, Midpoint  # noqa: E402
+from sphnn.systems import agents_ring, agents_ring_initial, duffing  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+SECTION = "## Performance: structured networks and implicit schemes"
+
+
+def timed(fns: dict, rounds: int) -> dict:
+    """Interleaved rounds (rotated order) of each ``fn()``; best wall and CPU time."""
+    for f in fns.values():
+        jax.block_until_ready(f())
+    wall = {k: [] for k in fns}
+    cpu = {k: [] for k in fns}
+    keys = list(fns)
+    for r in range(rounds):
+        for k in keys[r % len(keys):] + keys[: r % len(keys)]:
+            t0, c0 = time.perf_counter(), time.process_time()
+            jax.block_until_ready(fns[k]())
+            wall[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.process_time() - c0)
+    return {k: {"wall_s": min(wall[k]), "cpu_s": min(cpu[k]), "walls": wall[k], "cpus": cpu[k]}
+            for k in fns}
+
+
+# ------------------------------------------------------------------ schemes
+def bench_schemes(args) -> dict:
+    P, T, h = args.paths, args.T, args.h
+    sys_ = duffing()
+    x0 = jax.random.uniform(jax.random.key(0), (P, 2), minval=-1.5, maxval=1.5)
+    schemes = {"heun": "heun",
+               "midpoint": Midpoint(), "gauss2": Gauss2(), "discrete_gradient": DiscreteGradient(),
+               "midpoint (newton)": Midpoint(iteration="newton"),
+               "gauss2 (newton)": Gauss2(iteration="newton"),
+               "discrete_gradient (newton)": DiscreteGradient(iteration="newton")}
+    save = max(1, round(0.2 / h))
+    fns = {k: (lambda s=s: sphnn.solve(sys_, x0, T, h, scheme=s, save_every=save).x)
+           for k, s in schemes.items()}
+    times = timed(fns, args.rounds)
+    ref = fns["midpoint (newton)"]()
+    rows = {}
+    for k, s in schemes.items():
+        full = sphnn.simulate(sys_, x0, T, h, scheme=s, save_every=1)
+        res = float(np.max(np.abs(np.asarray(sphnn.energy_ledger(sys_, full).residual))))
+        rows[k] = dict(times[k], balance_residual=res)
+        if k.startswith("midpoint"):
+            rows[k]["max_dx_vs_newton"] = float(jnp.max(jnp.abs(fns[k]() - ref)))
+        print(f"schemes: {k:>27} wall {times[k]['wall_s'] * 1e3:7.1f} ms  cpu "
+              f"{times[k]['cpu_s'] * 1e3:7.1f} ms  balance residual {res:.2e}", flush=True)
+    return {"config": dict(paths=P, T=T, h=h, rounds=args.rounds), "rows": rows}
+
+
+# --------------------------------------------------------------------- ring
+def bench_ring(args) -> dict:
+    from bench_interconnect import ring as interconnect_ring
+    from bench_simulate import ring_scan_runner
+
+    P, n, dt = args.ring_paths, args.ring_steps, 0.01
+    key = jax.random.key(7)
+    out = {}
+    for N in args.ring_sizes:
+        s, ic = agents_ring(N), interconnect_ring(N)
+        x0 = agents_ring_initial(N)
+        fns = {
+            "agents_ring": lambda s=s, x0=x0: sphnn.solve(
+                s, x0, n * dt, dt, key=key, n_paths=P, save_every=n,
+                keep_increments=False).x[:, -1],
+            "interconnect": lambda ic=ic, x0=x0: sphnn.solve(
+                ic, x0, n * dt, dt, key=key, n_paths=P, save_every=n,
+                keep_increments=False).x[:, -1],
+            "scan": ring_scan_runner(N, P, n, dt, key),
+        }
+        finals = {k: np.asarray(f()) for k, f in fns.items()}
+        times = timed(fns, args.rounds)
+        row = {k: dict(v) for k, v in times.items()}
+        for k in ("agents_ring", "interconnect"):
+            row[k]["max_dx_vs_scan"] = float(np.max(np.abs(finals[k] - finals["scan"])))
+            for m in ("wall_s", "cpu_s"):
+                row[k][f"throughput_vs_scan_{m[:-2]}"] = times["scan"][m] / times[k][m]
+            row[k]["paired_median_vs_scan"] = float(np.median(
+                np.array(times["scan"]["walls"]) / np.array(times[k]["walls"])))
+            row[k]["ns_per_agent_step_cpu"] = times[k]["cpu_s"] / (P * n * N) * 1e9
+        row["scan"]["ns_per_agent_step_cpu"] = times["scan"]["cpu_s"] / (P * n * N) * 1e9
+        out[str(N)] = row
+        print(f"ring N={N}: " + ", ".join(
+            f"{k} {v['cpu_s']:.3f} s cpu" for k, v in times.items()), flush=True)
+    return {"config": dict(paths=P, steps=n, dt=dt, rounds=args.rounds, sizes=args.ring_sizes),
+            "rows": out}
+
+
+# ------------------------------------------------------------ ring midpoint
+def bench_ring_midpoint(args) -> dict:
+    N, P, n, dt = args.mid_N, args.mid_paths, args.mid_steps, 0.01
+    s = agents_ring(N, beta=0.0, sigma=0.0)
+    x0 = agents_ring_initial(N) + 0.1 * jax.random.normal(jax.random.key(3), (P, 2 * N))
+    schemes = {"euler_maruyama": "euler_maruyama",
+               "midpoint (picard)": Midpoint(iteration="picard"),
+               "midpoint (krylov)": Midpoint(iteration="krylov")}
+    if args.skip_krylov:
+        schemes.pop("midpoint (krylov)")
+    fns = {k: (lambda sc=sc: sphnn.solve(s, x0, n * dt, dt, scheme=sc, save_every=n).x)
+           for k, sc in schemes.items()}
+    times = timed(fns, args.mid_rounds)
+    rows = {k: dict(v) for k, v in times.items()}
+    for k, sc in schemes.items():
+        if k == "euler_maruyama":
+            continue
+        sol = sphnn.solve(s, x0, 10 * dt, dt, scheme=sc, save_every=1)
+        E = jax.vmap(jax.vmap(s.hamiltonian))(sol.x)
+        rows[k]["max_dH_per_step"] = float(jnp.max(jnp.abs(jnp.diff(E, axis=1))))
+        rows[k]["H_scale"] = float(jnp.max(E))
+        rows[k]["ok"] = bool(sol.ok.all())
+        for m in ("wall_s", "cpu_s"):
+            rows[k][f"vs_em_{m[:-2]}"] = times[k][m] / times["euler_maruyama"][m]
+        print(f"ring midpoint {k}: cpu ×{rows[k]['vs_em_cpu']:.2f} of Euler–Maruyama, "
+              f"max |ΔH| per step {rows[k]['max_dH_per_step']:.2e} (H ≈ "
+              f"{rows[k]['H_scale']:.3g})", flush=True)
+    return {"config": dict(N=N, paths=P, steps=n, dt=dt, rounds=args.mid_rounds), "rows": rows}
+
+
+# ------------------------------------------------------------------ markdown
+def markdown(res: dict) -> str:
+    m = res["meta"]
+    lines = [SECTION, "",
+             f"`benchmarks/bench_performance.py`; float64, {m['cores']} CPU cores ({m['cpu']}), "
+             f"shared with other jobs: load average {m['load_start']:.1f} at the start, "
+             f"{m['load_end']:.1f} at the end. Every compared run is in the same interleaved "
+             "rounds; *CPU* is the best process CPU time (load-robust), *wall* the best "
+             "wall time.", ""]
+    sc = res.get("schemes")
+    if sc:
+        c, rows = sc["config"], sc["rows"]
+        heun = rows["heun"]
+        lines += [f"**Implicit schemes, Duffing** ({c['paths']} paths, t ∈ [0, {c['T']:g}], "
+                  f"h = {c['h']:g}, best of {c['rounds']} rounds)", "",
+                  "| scheme (stage solver) | wall (ms) | CPU (ms) | × Heun, wall | × Heun, CPU "
+                  "| balance residual |", "|---|---:|---:|---:|---:|---:|"]
+        for k, r in rows.items():
+            lines.append(f"| {k} | {r['wall_s'] * 1e3:.1f} | {r['cpu_s'] * 1e3:.1f} | "
+                         f"{r['wall_s'] / heun['wall_s']:.1f} | {r['cpu_s'] / heun['cpu_s']:.1f} "
+                         f"| {r['balance_residual']:.2e} |")
+        lines += ["", "Default schemes use the simplified Newton (`iteration=\"auto\"`): "
+                  "one n × n Jacobian per step, the Newton matrix I − A ⊗ ∂k/∂x inverted once "
+                  "(for Gauss-2 through its commuting blocks, one n × n inverse) and reused by "
+                  "every iteration; the former full Newton (Optimistix, a dense Jacobian and "
+                  "LU per iteration) for comparison. Same tolerance (1e-12): the midpoint "
+                  "paths agree with the full Newton's to "
+                  f"{rows['midpoint']['max_dx_vs_newton']:.1e}, the balance residuals are "
+                  "the scheme's own.", ""]
+    rg = res.get("ring")
+    if rg:
+        c = rg["config"]
+        lines += [f"**Networks, Euler–Maruyama** ({c['paths']} paths × {c['steps']} steps, "
+                  f"dt = {c['dt']:g}, best of {c['rounds']} rounds): `agents_ring(N)` (a "
+                  "`SeparablePHS`), the ring assembled by `interconnect` and the hand-written "
+                  "(P, N) scan (same increments).", "",
+                  "| N | implementation | wall (s) | CPU (s) | ns/(agent·step), CPU | "
+                  "throughput vs scan, wall | CPU | paired median | max Δx vs scan |",
+                  "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
+        for N, row in rg["rows"].items():
+            for k, r in row.items():
+                extra = ("| 1 | 1 | 1 | – |" if k == "scan" else
+                         f"| {r['throughput_vs_scan_wall']:.2f} | "
+                         f"{r['throughput_vs_scan_cpu']:.2f} | {r['paired_median_vs_scan']:.2f} | "
+                         f"{r['max_dx_vs_scan']:.1e} |")
+                lines.append(f"| {N} | {k} | {r['wall_s']:.3f} | {r['cpu_s']:.3f} | "
+                             f"{r['ns_per_agent_step_cpu']:.2f} " + extra)
+        sizes = list(rg["rows"])
+        growth = []
+        for a, b in zip(sizes, sizes[1:], strict=False):
+            ra, rb = rg["rows"][a]["agents_ring"], rg["rows"][b]["agents_ring"]
+            growth.append(f"{a}→{b}: ×{rb['cpu_s'] / ra['cpu_s']:.2f} (N ×{int(b) // int(a)})")
+        lines += ["", "Growth of agents_ring's CPU time: " + "; ".join(growth) + ".", ""]
+    rm = res.get("ring_midpoint")
+    if rm:
+        c, rows = rm["config"], rm["rows"]
+        lines += [f"**Implicit midpoint on a network**: noise-free undamped `agents_ring"
+                  f"({c['N']})` (n = {2 * c['N']}), {c['paths']} paths × {c['steps']} steps, "
+                  f"dt = {c['dt']:g}, best of {c['rounds']} rounds; |ΔH| over 10 saved steps.", "",
+                  "| scheme | wall (s) | CPU (s) | × EM, wall | × EM, CPU | max |ΔH| per step "
+                  "| H |", "|---|---:|---:|---:|---:|---:|---:|"]
+        for k, r in rows.items():
+            if k == "euler_maruyama":
+                lines.append(f"| {k} | {r['wall_s']:.2f} | {r['cpu_s']:.2f} | 1 | 1 | – | – |")
+            else:
+                lines.append(f"| {k} | {r['wall_s']:.2f} | {r['cpu_s']:.2f} | "
+                             f"{r['vs_em_wall']:.1f} | {r['vs_em_cpu']:.1f} | "
+                             f"{r['max_dH_per_step']:.1e} | {r['H_scale']:.3g} |")
+        lines += ["", f"A dense Newton matrix of this system would hold {(2 * c['N']) ** 2:.1e} "
+                  "numbers per path; Picard needs none (it stops on the contraction bound "
+                  "q/(1 − q)|Δ| ≤ tol and reports a step whose iteration does not "
+                  "contract), Newton–Krylov uses Jacobian-vector products only.", ""]
+    return "\n".join(lines) + "\n"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--replot", action="store_true")
+    ap.add_argument("--only", nargs="*", default=["schemes", "ring", "ring_midpoint"])
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--paths", type=int, default=256)
+    ap.add_argument("--T", type=float, default=10.0)
+    ap.add_argument("--h", type=float, default=0.0125)
+    ap.add_argument("--ring-paths", type=int, default=64)
+    ap.add_argument("--ring-steps", type=int, default=200)
+    ap.add_argument("--ring-sizes", type=int, nargs="*", default=[100, 1000, 10000])
+    ap.add_argument("--mid-N", type=int, default=10000)
+    ap.add_argument("--mid-paths", type=int, default=64)
+    ap.add_argument("--mid-steps", type=int, default=1000)
+    ap.add_argument("--mid-rounds", type=int, default=2)
+    ap.add_argument("--skip-krylov", action="store_true")
+    args = ap.parse_args()
+    out = ROOT / "benchmarks" / "results" / "performance.json"
+    if args.replot:
+        write_section(SECTION, markdown(json.loads(out.read_text())))
+        return
+    if args.quick:
+        args.rounds, args.paths, args.T = 1, 16, 1.0
+        args.ring_sizes, args.ring_steps, args.ring_paths = [100, 1000], 20, 8
+        args.mid_N, args.mid_steps, args.mid_paths, args.mid_rounds = 1000, 10, 4, 1
+    res = json.loads(out.read_text()) if out.exists() and not args.quick else {}
+    meta = dict(cores=os.cpu_count(), cpu=cpu_name(), load_start=os.getloadavg()[0],
+                jax=jax.__version__, quick=args.quick)
+    parts = {"schemes": bench_schemes, "ring": bench_ring, "ring_midpoint": bench_ring_midpoint}
+    for name in args.only:
+        res[name] = parts[name](args)
+    meta["load_end"] = os.getloadavg()[0]
+    res["meta"] = meta
+    if args.quick:
+        print(markdown(res))
+        return
+    out.write_text(json.dumps(res, indent=2))
+    write_section(SECTION, markdown(res))
+    print(f"wrote {out} and docs/benchmarks.md")
+
+
+if __name__ == "__main__":
+    main()

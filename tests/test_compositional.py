@@ -1,0 +1,191 @@
+"""Parts with ports: inputs in data, excitation, learned parts composed into networks."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.scipy.linalg import expm
+
+import sphnn
+from sphnn import nn
+from sphnn.experiments.compositional import network_initial, oscillator
+
+
+def _A_B(k=1.0, m=1.0, c=0.3):
+    return np.array([[0.0, 1 / m], [-k, -c / m]]), np.array([0.0, 1.0])
+
+
+def test_excited_data_records_inputs_and_matches_the_exact_zoh_response():
+    sys = oscillator(sigma=0.0)
+    exc = nn.Steps(amplitude=1.0, hold=0.5)
+    data = nn.generate(sys, 3, 5.0, 0.1, key=jax.random.key(0), excitation=exc)
+    assert data.u.shape == (3, 51, 1)
+    assert data.meta["excitation"]["kind"] == "steps"
+    # piecewise constant: 5 samples per level
+    u = np.asarray(data.u[..., 0])
+    assert np.all(u[:, 0:5] == u[:, :1]) and not np.allclose(u[:, 4], u[:, 5])
+    # exact zero-order-hold discretisation of the linear oscillator
+    A, B = _A_B()
+    Phi = np.asarray(expm(jnp.asarray(A * 0.1)))
+    Gam = np.linalg.solve(A, (Phi - np.eye(2)) @ B)
+    x = np.asarray(data.x)
+    pred = x[:, :-1] @ Phi.T + u[:, :-1, None] * Gam
+    assert np.max(np.abs(pred - x[:, 1:])) < 1e-8
+    # exact derivatives with the recorded input
+    f = x @ A.T + u[..., None] * B
+    assert np.max(np.abs(np.asarray(data.dx) - f)) < 1e-12
+
+
+def test_batches_and_npz_carry_inputs(tmp_path):
+    data = nn.generate(oscillator(), 4, 2.0, 0.1, key=jax.random.key(1),
+                       excitation=nn.Multisine(rms=0.5, n_freq=4))
+    rms = float(jnp.sqrt(jnp.mean(data.u**2)))
+    assert 0.3 < rms < 0.7
+    i, k = jnp.array([0, 3]), jnp.array([2, 7])
+    b = nn.make_batch(data, i, k)
+    np.testing.assert_array_equal(b.u, data.u[i, k])
+    path = data.save(tmp_path / "d.npz")
+    back = nn.load_trajectories(path)
+    np.testing.assert_array_equal(back.u, data.u)
+    assert back.subset([1]).u.shape == (1, 21, 1)
+
+
+def test_csv_inputs_through_the_public_loader(tmp_path):
+    t = np.arange(6) * 0.1
+    rows = ["trajectory,t,q,p,force"]
+    for j in range(2):
+        rows += [f"{j},{a:.1f},{np.sin(a + j):.6f},{np.cos(a):.6f},{(-1) ** j * a:.3f}" for a in t]
+    path = tmp_path / "in.csv"
+    path.write_text("\n".join(rows) + "\n")
+    data = nn.load_trajectories(path, input_columns=["force"])
+    assert data.u.shape == (2, 6, 1)
+    np.testing.assert_allclose(np.asarray(data.u[1, :, 0]), -t, atol=1e-12)
+    (tmp_path / "u.csv").write_text(path.read_text().replace("force", "u"))
+    auto = nn.load_trajectories(tmp_path / "u.csv")   # u* columns are recognised
+    np.testing.assert_array_equal(auto.u, data.u)
+
+
+def test_ported_model_learns_a_learned_port_from_inputs():
+    sys = oscillator(sigma=0.0)
+    data = nn.generate(sys, 16, 10.0, 0.1, key=jax.random.key(2),
+                       excitation=nn.FilteredNoise(std=1.0, tau=1.0))
+    model = nn.PortedPHNN(2, G="learned", input_dim=1, stochastic=False, width=16,
+                          key=jax.random.key(3))
+    model = eqx.tree_at(lambda m: m.G_param, model, jnp.array([[0.3], [0.3]]))
+    res = nn.fit(model, data, nn.qp_loss, steps=600, batch_size=512, lr=1e-2, progress=False)
+    G = np.asarray(res.model.G_matrix())[:, 0]
+    assert abs(G[1] - 1.0) < 0.05 and abs(G[0]) < 0.05, G
+    # the learned part's output is its velocity y = Gᵀ∇H = p
+    y = res.model.output(jnp.array([0.3, -0.4]))
+    assert abs(float(y[0]) + 0.4) < 0.06
+
+
+def test_losses_use_the_inputs():
+    sys = oscillator(sigma=0.0)
+    data = nn.generate(sys, 2, 3.0, 0.1, key=jax.random.key(4), excitation="steps")
+    b = nn.make_batch(data, *nn.sample_indices(data))
+    model = nn.PortedPHNN(2, stochastic=False, width=8, key=jax.random.key(5))
+    zero_u = nn.make_batch(data, *nn.sample_indices(data))
+    zero_u = type(zero_u)(**{**zero_u.__dict__, "u": jnp.zeros_like(zero_u.u)})
+    assert float(nn.qp_loss(model, b)) != pytest.approx(float(nn.qp_loss(model, zero_u)))
+    with pytest.raises(ValueError, match="rk4_loss simulates the model without"):
+        nn.rk4_loss(model, b)
+
+
+def _ring_by_hand(part, x, N, kappa):
+    """The ring's drift from the part's own drift: u_n = κQ_n − κQ_{n−1},
+    Q̇_n = y_{n+1} − y_n."""
+    xs, Q = x[: 2 * N].reshape(N, 2), x[2 * N:]
+    ys = jax.vmap(part.output)(xs)[:, 0]
+    u = kappa * (Q - jnp.roll(Q, 1))
+    f = jax.vmap(lambda z, v: part.drift(0.0, z, v[None]))(xs, u)
+    return jnp.concatenate([f.ravel(), jnp.roll(ys, -1) - ys])
+
+
+def test_learned_parts_compose_into_rings_small_and_large():
+    part = nn.PortedPHNN(2, width=8, hamiltonian=nn.Separable("quadratic"),
+                         R_mask=[[0, 0], [0, 1]], key=jax.random.key(6))
+    x = jax.random.normal(jax.random.key(7), (3 * 5,))
+    ring = nn.spring_network(part.as_system(), 5, stiffness=0.7)
+    np.testing.assert_allclose(ring.drift(0.0, x), _ring_by_hand(part, x, 5, 0.7), atol=1e-12)
+    tied = nn.NetworkModel(part, 5, stiffness=0.7)
+    np.testing.assert_allclose(tied.drift(0.0, x), ring.drift(0.0, x), atol=1e-14)
+    # gradients reach the single shared part
+    g = eqx.filter_grad(lambda m: jnp.sum(m.drift(0.0, x) ** 2))(tied)
+    assert float(jnp.abs(g.part.core.L_param).max()) > 0
+    # N = 10⁴: matrix-free, and Σ Q_n conserved on every path
+    N = 10_000
+    big = nn.spring_network(part.as_system(), N, stiffness=0.7)
+    assert "FunctionLinearOperator" in type(big.J).__name__
+    traj = sphnn.simulate(big, network_initial(N), 0.2, 0.01, key=jax.random.key(8), n_paths=2,
+                          scheme="heun", save_every=20)
+    Q = np.asarray(traj.x[:, :, 2 * N:]).sum(-1)
+    assert np.max(np.abs(Q - Q[:, :1])) < 1e-9 * N
+
+
+def test_composite_of_coisotropic_learned_parts_is_mean_square_passive():
+    def ring(coisotropic):
+        opts = (dict(coisotropic=True, diffusion="full", noise_dim=1, init_noise=0.3)
+                if coisotropic else dict(init_noise=0.3))
+        part = nn.PortedPHNN(2, width=8, key=jax.random.key(9), R_mask=[[0, 0], [0, 1]], **opts)
+        return nn.spring_network(part.as_system(), 4, stiffness=0.5, damping=0.1)
+
+    for coisotropic, expected in ((True, True), (False, False)):
+        sys = ring(coisotropic)
+        traj = sphnn.simulate(sys, network_initial(4), 1.0, 0.01, key=jax.random.key(10),
+                              n_paths=64, scheme="heun", save_every=10)
+        report = sphnn.check_passivity(sys, traj, kind="msp")
+        assert report.holds is expected, report.verdict
+
+
+def test_ported_checkpoint_round_trip(tmp_path):
+    model = nn.PortedPHNN(2, G="learned", input_dim=1, width=8, key=jax.random.key(11))
+    nn.save(tmp_path / "ck", model)
+    back = nn.load(tmp_path / "ck")
+    x, u = jnp.array([0.2, -0.1]), jnp.array([0.5])
+    np.testing.assert_allclose(back.drift(0.0, x, u), model.drift(0.0, x, u), atol=1e-12)
+
+
+def test_bad_port_and_excitation_inputs():
+    with pytest.raises(ValueError, match="G must be a finite"):
+        nn.PortedPHNN(2, G=[[1.0, 0.0, 0.0]])
+    with pytest.raises(ValueError, match="rms must be a positive"):
+        nn.Multisine(rms=-1.0)
+    closed = sphnn.PHS(lambda x: 0.5 * x @ x, sphnn.canonical_J(1))
+    with pytest.raises(ValueError, match="no input port"):
+        nn.generate(closed, 2, 1.0, 0.1, key=jax.random.key(0), excitation="multisine")
+    with pytest.raises(ValueError, match="excitation must be one of"):
+        nn.generate(oscillator(), 2, 1.0, 0.1, key=jax.random.key(0), excitation="chirp")
+    with pytest.raises(ValueError, match="one input"):
+        nn.spring_network(closed, 4)
+
+
+def test_cli_train_with_inputs_from_a_csv(tmp_path):
+    from typer.testing import CliRunner
+
+    from sphnn.cli import app
+
+    data = nn.generate(oscillator(), 4, 2.0, 0.1, key=jax.random.key(12), excitation="steps")
+    rows = ["trajectory,t,q,p,force"]
+    for j in range(data.n_traj):
+        for k in range(data.n_times):
+            q, p = np.asarray(data.x[j, k])
+            rows.append(f"{j},{float(data.t[j, k]):.3f},{q:.9f},{p:.9f},"
+                        f"{float(data.u[j, k, 0]):.9f}")
+    csv = tmp_path / "part.csv"
+    csv.write_text("\n".join(rows) + "\n")
+    out = tmp_path / "run"
+    res = CliRunner().invoke(app, ["train", "--data", str(csv), "--input-columns", "force",
+                                   "--inputs", "default", "--model", "stochastic-phnn",
+                                   "--steps", "20", "--width", "8", "--batch-size", "64",
+                                   "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    model = nn.load(out)
+    assert isinstance(model, nn.PortedPHNN) and model.as_system().input_dim == 1
+    bad = CliRunner().invoke(app, ["train", "--data", str(csv), "--ignore-columns", "force",
+                                   "--inputs", "default", "--steps", "5", "--out",
+                                   str(tmp_path / "bad")])
+    assert bad.exit_code != 0 and "--inputs needs recorded inputs" in bad.output

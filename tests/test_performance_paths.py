@@ -1,0 +1,119 @@
+"""The fast paths of issue 14 give the same numbers as the general ones.
+
+- the structured agents ring (SeparablePHS) against the same ring as a plain
+  PHS with lineax operators: drift, noise, Euler–Maruyama paths;
+- the simplified Newton (default ``iteration="auto"``) against the full Newton
+  (``"newton"``) on the Duffing oscillator: same paths to the solve tolerance,
+  the discrete gradient's balance at round-off, Gauss-2's defect unchanged;
+- Picard with the contraction bound and Newton–Krylov on a ring: converged,
+  same paths, |ΔH| per step at round-off for the undamped noise-free ring;
+- gradients of the simplified Newton (custom implicit-function JVP) against
+  finite differences.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import pytest
+
+import sphnn
+from sphnn.schemes import DiscreteGradient, Gauss2, Midpoint
+from sphnn.structured import SeparablePHS
+from sphnn.systems import agents_ring, agents_ring_initial, duffing
+
+
+def generic_ring(N, alpha=1.0, beta=0.5, sigma=0.1):
+    """The agents ring as a plain PHS (autodiff ∇H, operators on the flat state)."""
+    state = jax.ShapeDtypeStruct((2 * N,), jnp.float64)
+    agents = jax.ShapeDtypeStruct((N,), jnp.float64)
+    D = lambda v: jnp.roll(v, -1) - v
+    DT = lambda v: jnp.roll(v, 1) - v
+    J = lx.FunctionLinearOperator(lambda z: jnp.concatenate([D(z[N:]), -DT(z[:N])]), state)
+    R = lx.FunctionLinearOperator(
+        lambda z: jnp.concatenate([jnp.zeros(N), beta * DT(D(z[N:]))]), state,
+        (lx.symmetric_tag, lx.positive_semidefinite_tag))
+    lift = lambda w: jnp.concatenate([jnp.zeros_like(w), w])
+    G = lx.FunctionLinearOperator(lift, agents)
+    S = lx.FunctionLinearOperator(lambda w: sigma * lift(w), agents)
+    H = lambda z: 0.5 * alpha**2 * jnp.sum(z[:N] ** 2) + 0.5 * jnp.sum(z[N:] ** 2)
+    return sphnn.PHS(H, J, R=R, G=G, noise=S)
+
+
+def test_structured_ring_matches_generic_phs():
+    N = 6
+    fast, slow = agents_ring(N, alpha=1.3), generic_ring(N, alpha=1.3)
+    assert isinstance(fast, SeparablePHS)
+    x = agents_ring_initial(N) + 0.1 * jax.random.normal(jax.random.key(0), (2 * N,))
+    w = jax.random.normal(jax.random.key(1), (N,))
+    u = jax.random.normal(jax.random.key(2), (N,))
+    np.testing.assert_allclose(fast.drift(0.0, x, u), slow.drift(0.0, x, u), atol=1e-14)
+    np.testing.assert_allclose(fast.grad_H(x), slow.grad_H(x), atol=1e-14)
+    np.testing.assert_allclose(fast.noise_increment(0.0, x, w), slow.noise_increment(0.0, x, w),
+                               atol=1e-14)
+    np.testing.assert_allclose(fast.euler_step(0.0, x, 0.01, w, lambda t, z: u),
+                               slow.euler_step(0.0, x, 0.01, w, lambda t, z: u), atol=1e-14)
+    kw = dict(key=jax.random.key(3), n_paths=4, save_every=10)
+    a = sphnn.solve(fast, x, 0.2, 0.01, **kw)
+    b = sphnn.solve(slow, x, 0.2, 0.01, **kw)
+    np.testing.assert_allclose(a.x, b.x, atol=1e-12)
+    c = sphnn.solve(fast.noise_free(), x, 0.1, 0.01, scheme="midpoint", save_every=5)
+    d = sphnn.solve(slow.noise_free(), x, 0.1, 0.01, scheme="midpoint", save_every=5)
+    assert isinstance(fast.noise_free(), SeparablePHS)
+    np.testing.assert_allclose(c.x, d.x, atol=1e-12)
+
+
+@pytest.mark.parametrize("cls, sigma", [(Midpoint, 0.1), (Gauss2, 0.0), (DiscreteGradient, 0.1)])
+def test_simplified_newton_same_paths_and_balance(cls, sigma):
+    sys = duffing(sigma=sigma)
+    x0 = jax.random.uniform(jax.random.key(0), (8, 2), minval=-1.5, maxval=1.5)
+    kw = dict(key=jax.random.key(1), save_every=1)
+    fast = sphnn.simulate(sys, x0, 1.0, 0.05, scheme=cls(), **kw)
+    full = sphnn.simulate(sys, x0, 1.0, 0.05, scheme=cls(iteration="newton"), **kw)
+    np.testing.assert_allclose(fast.x, full.x, atol=1e-11)
+    ra = np.abs(np.asarray(sphnn.energy_ledger(sys, fast).residual)).max()
+    rb = np.abs(np.asarray(sphnn.energy_ledger(sys, full).residual)).max()
+    if cls is DiscreteGradient:
+        assert ra < 1e-13  # round-off
+    else:
+        assert ra == pytest.approx(rb, rel=1e-6, abs=1e-13)  # the scheme's own defect
+
+
+@pytest.mark.parametrize("iteration", ["picard",
+                                       pytest.param("auto", marks=pytest.mark.slow)])
+def test_large_ring_midpoint_conserves_energy(iteration):
+    N = 150  # 300 unknowns: above the dense limit, "auto" is Newton–Krylov
+    sys = agents_ring(N, beta=0.0, sigma=0.0)
+    x0 = agents_ring_initial(N) + 0.1 * jax.random.normal(jax.random.key(0), (2, 2 * N))
+    sol = sphnn.solve(sys, x0, 0.1, 0.01, scheme=Midpoint(iteration=iteration))
+    assert bool(sol.ok.all())
+    E = jax.vmap(jax.vmap(sys.hamiltonian))(sol.x)
+    assert float(jnp.abs(jnp.diff(E, axis=1)).max()) < 1e-12 * float(E.max())
+    ref = sphnn.solve(generic_ring(N, beta=0.0, sigma=0.0).noise_free(), x0, 0.1, 0.01,
+                      scheme=Midpoint(iteration="picard"))
+    np.testing.assert_allclose(sol.x, ref.x, atol=1e-11)
+
+
+def test_picard_reports_no_contraction():
+    # h·Lip(f) ≫ 1: the fixed-point map expands, the step is reported as failed
+    sys = sphnn.PHS(lambda x: 0.5 * 400.0 * jnp.sum(x**2), sphnn.structure.canonical_J(1))
+    sol = sphnn.solve(sys, jnp.array([1.0, 0.0]), 0.5, 0.1, scheme=Midpoint(iteration="picard"))
+    assert int(sol.status[0]) == 2  # NOT_CONVERGED
+
+
+def test_implicit_root_gradient_matches_finite_differences():
+    # (midpoint and gauss2 on the simplified Newton: tests/test_solve.py)
+    sys = duffing(gamma=0.0)
+
+    def loss(x0, scheme):
+        sol = sphnn.solve(sys, x0, 0.5, 0.05, scheme=scheme)
+        return jnp.sum(sol.x[:, -1] ** 2)
+
+    x0, eps = jnp.array([1.0, 0.3]), 1e-6
+    for scheme in (DiscreteGradient(), Midpoint(iteration="picard")):
+        g = jax.grad(loss)(x0, scheme)
+        fd = [(loss(x0.at[i].add(eps), scheme) - loss(x0.at[i].add(-eps), scheme)) / (2 * eps)
+              for i in range(2)]
+        np.testing.assert_allclose(np.asarray(g), np.asarray(fd), rtol=1e-6, atol=1e-9)
