@@ -15,8 +15,9 @@ demo: sync
 	$(UV) run sphnn demo
 
 # pytest exits 5 when no test is collected: not a failure of the code.
+# -n 2: one pytest-xdist worker per core (most of a test's time is JAX compiling, one thread).
 test: sync
-	$(UV) run pytest; rc=$$?; if [ $$rc -eq 5 ]; then exit 0; else exit $$rc; fi
+	$(UV) run pytest -n 2; rc=$$?; if [ $$rc -eq 5 ]; then exit 0; else exit $$rc; fi
 
 lint: sync
 	$(UV) run ruff check src tests benchmarks

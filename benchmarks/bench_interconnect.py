@@ -1,4 +1,4 @@
-"""Interconnection at scale (issue 4, SPEC §3): assembly time, memory and
+"""Interconnection at scale (issue 4): assembly time, memory and
 simulation throughput of a mass-spring chain built by ``sphnn.interconnect``.
 
 The chain has ``N`` masses (``m = 1``, damping ``c = 0.05`` to ground, noise

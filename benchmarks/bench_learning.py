@@ -1,4 +1,4 @@
-"""Learning benchmark (issue 5, SPEC §5): sphnn's PHNN against phlearn's
+"""Learning benchmark (issue 5): sphnn's PHNN against phlearn's
 pseudo-Hamiltonian NN and its baseline on Desai et al.'s setups.
 
 One run, identical data for every model (generated once by sphnn in float64,

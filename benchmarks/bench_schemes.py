@@ -1,4 +1,4 @@
-"""Schemes: energy error vs work (issue 3, SPEC §2).
+"""Schemes: energy error vs work (issue 3).
 
 The forced, damped Duffing oscillator (``sphnn.systems.duffing()``: α = −1,
 β = 1, δ = 0.3, γ = 0.2, ω = 1.2), deterministic and with additive noise

@@ -1,4 +1,4 @@
-"""Simulation throughput (issue 2, SPEC §2): ``sphnn.simulate`` against a
+"""Simulation throughput (issue 2): ``sphnn.simulate`` against a
 hand-written ``lax.scan`` loop, Diffrax and torchsde.
 
 Part 1, a 2-D system with a neural Hamiltonian::
@@ -505,7 +505,8 @@ NOTES = [
     "measures, and the verdicts use them. Each part records the machine and load it ran "
     "under; `--skip-mlp` / `--skip-ring` rerun one part and keep the other from the JSON.",
     "- *Diffrax.* One Diffrax solve of the stacked (2P,) state with `UnsafeBrownianPath` is as "
-    "fast as the scan here, within SPEC §2's 10 %; the usual idiom, `vmap` of `diffeqsolve` "
+    "fast as the scan here, within the 10 % our design allows; the usual idiom, `vmap` of "
+    "`diffeqsolve` "
     "over paths, costs ~40 % more time per step, and `VirtualBrownianTree` 4–10×. "
     "`UnsafeBrownianPath` works only with `ForwardMode`/`DirectAdjoint` (no "
     "`RecursiveCheckpointAdjoint`), and Diffrax does not return the increments it drew "
@@ -615,9 +616,9 @@ def _mlp_markdown(mlp: dict) -> list[str]:
             f"the fastest Diffrax configuration ({LABELS[best]}) reaches {span(lo, hi, '.2f')} "
             f"of the scan, i.e. {round(over_lo) + 0:+d} to {round(over_hi) + 0:+d} % time per "
             "step"
-            + (" (more than the 10 % SPEC §2 allows)" if over_lo > 10 else
-               " (within the 10 % SPEC §2 allows)" if over_hi <= 10 else
-               " (around the 10 % SPEC §2 allows)"))
+            + (" (more than the 10 % docs/conventions.md allows)" if over_lo > 10 else
+               " (within the 10 % our design allows)" if over_hi <= 10 else
+               " (around the 10 % docs/conventions.md allows)"))
     if verdict:
         lines += ["Verdict: " + "; ".join(verdict) + ".", ""]
     checks = []

@@ -93,6 +93,7 @@ def test_cartesian_pendulum_moves_like_the_angle_pendulum():
     assert float(jnp.max(jnp.abs(H - H[0]))) < 1e-11  # lossless: H conserved
 
 
+@pytest.mark.slow  # Monte Carlo study; run by hand
 def test_rc_ladder_equipartition():
     N, T, kB = 10, 2.0, 1.0
     sys = rc_ladder(N, R=0.1, C=1.0, temperature=T, k_B=kB)
@@ -137,8 +138,10 @@ def test_implicit_dirac_closure_is_simulated_with_its_constraint():
 
 def test_constrained_errors_are_clear():
     sys = series_rlc()
-    with pytest.raises(ConstrainedSystemError, match="constrained_midpoint"):
+    with pytest.raises(ValueError, match="cannot integrate a constrained"):
         sphnn.simulate(sys, jnp.zeros(2), 0.1, 0.01, scheme="euler_maruyama")
+    with pytest.raises(ConstrainedSystemError, match="constrained_midpoint"):
+        sys.drift(0.0, jnp.zeros(2))
     with pytest.raises(ValueError, match="cannot integrate a constrained"):
         constrained_scheme("heun")
     assert constrained_scheme("gauss2").name == "constrained_gauss2"

@@ -179,11 +179,7 @@ def _read(root, kind, blob):
 
 NAMED = {"traj.npz": TrajectoryFileError, "model.eqx": nn.CheckpointError,
          "config.json": nn.CheckpointError, "data.npz": ValueError, "traj.csv": ValueError}
-# The dataset reader (sphnn.nn.load_trajectories, issue 18) still passes NumPy's
-# "allow_pickle" text through for a non-zip .npz; sphnn.trajectory.read_npz does not.
-_DATA_NPZ = pytest.mark.xfail(reason="nn.data._read_npz (issue 18) shows NumPy's allow_pickle "
-                                     "text for a non-zip file", strict=False)
-KINDS = [pytest.param(k, marks=_DATA_NPZ) if k == "data.npz" else k for k in sorted(NAMED)]
+KINDS = sorted(NAMED)
 
 
 def _assert_named(root, kind, blob, original):

@@ -54,7 +54,10 @@ def test_chan_merge_is_stable_far_from_zero():
         m = streaming.merge(m, streaming.chunk_moments({"v": jnp.asarray(pad)}, mask, 128))
     s = streaming.finalise(m, flat=False)["v"]
     np.testing.assert_allclose(s["mean"], v.mean(0), rtol=1e-15)
-    np.testing.assert_allclose(s["var"], v.var(0, ddof=1), rtol=1e-9)
+    # the data carry ~1e-7 of var's digits (ulp(1e9) ≈ 1.2e-7); the naive formula none
+    np.testing.assert_allclose(s["var"], v.var(0, ddof=1), rtol=1e-7)
+    naive = (v**2).mean(0) - v.mean(0) ** 2
+    assert np.all(np.abs(naive / v.var(0) - 1) > 1)
 
 
 def test_streamed_energy_matches_the_exact_second_moment_and_passivity():
@@ -101,11 +104,12 @@ def test_default_stream_is_unchanged_and_per_path_streams_ignore_the_path_count(
     np.testing.assert_array_equal(c.x, d.x[:8])
 
 
-def _run(args, env, timeout=150):
+def _run(args, env, timeout=400):
     return subprocess.run([sys.executable, WORKER, *args], env={**os.environ, **env},
                           capture_output=True, text=True, timeout=timeout)
 
 
+@pytest.mark.slow  # subprocesses with 8 devices and two hosts; run by hand
 def test_same_numbers_on_1_2_and_8_devices_and_two_processes(tmp_path):
     devs = tmp_path / "devices.npz"
     r = _run([str(devs), "1,2,8"],
@@ -114,11 +118,11 @@ def test_same_numbers_on_1_2_and_8_devices_and_two_processes(tmp_path):
     from sphnn.distributed import launch
 
     two = tmp_path / "two.npz"
-    procs = launch([sys.executable, WORKER, str(two)], 2, timeout=150,
+    procs = launch([sys.executable, WORKER, str(two)], 2, timeout=400,
                    env={"XLA_FLAGS": ""})
     assert all(p.returncode == 0 for p in procs), procs[0].stderr[-3000:]
     a, b = np.load(devs), np.load(two)
-    assert str(a["spec_8"]) == "PartitionSpec('paths',)" and int(b["ndev_all"]) == 2
+    assert "'paths'" in str(a["spec_8"]) and int(b["ndev_all"]) == 2
     for tag, res in (("2", a), ("8", a), ("all", b)):
         np.testing.assert_array_equal(res[f"x_{tag}"], a["x_1"])  # bitwise
         np.testing.assert_array_equal(res[f"Hmean_{tag}"], a["Hmean_1"])
@@ -128,14 +132,19 @@ def test_same_numbers_on_1_2_and_8_devices_and_two_processes(tmp_path):
 
 def _job(seed):
     sys_ = mass_spring(sigma=0.3)
-    o = sphnn.solve(sys_, X0, 0.2, 0.01, key=jax.random.key(seed), n_paths=64, observe="H")
+    o = sphnn.solve(sys_, jnp.array([1.0, 0.0]), 0.2, 0.01, key=jax.random.key(seed), n_paths=64,
+                    observe="H")
     return np.asarray(o.observed["mean"])
 
 
+@pytest.mark.slow  # ray.init alone takes 20+ s on the shared 2-core machine
 @pytest.mark.skipif(not ray_available(), reason="Ray is not installed (extra sphnn[ray])")
 def test_ray_fan_out_gives_the_serial_results():
     import ray
+    import ray.cloudpickle
 
+    # the workers cannot import this test module: ship _job by value
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
     serial = map_jobs(_job, [0, 1, 2], backend="serial")
     try:
         parallel = map_jobs(_job, [0, 1, 2], backend="ray", num_cpus=2)

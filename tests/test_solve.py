@@ -236,6 +236,7 @@ def test_rollout_loss_recovers_damping_and_noise_at_coarse_sampling():
     assert abs(c - 0.3) < 0.03 and abs(s - 0.3) < 0.03, (c, s)
 
 
+@pytest.mark.slow  # a whole CLI training run; run by hand
 def test_cli_train_with_rollout_loss(tmp_path):
     """`sphnn train --loss rollout`: the PHNN trained by multiple shooting through
     solve; the training loss falls at least 5-fold."""

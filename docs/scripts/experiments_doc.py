@@ -19,7 +19,7 @@ def main(root: str, profile: str) -> None:
     lines = [
         "# The paper's experiments",
         "",
-        "`sphnn reproduce NAME|all [--quick] [--out DIR]` runs each experiment of SPEC §6 and",
+        "`sphnn reproduce NAME|all [--quick] [--out DIR]` runs each experiment of docs/experiments.md and",
         "writes `DIR/NAME/{config.json, metrics.json, figures/*.png, report.md}` and one",
         "`DIR/index.html`. Each experiment records the paper's claim beside our measurement;",
         "where they disagree the report says so. Profile below: "

@@ -1,4 +1,4 @@
-"""The paper's MSP claim, done right (SPEC §1), on ``stochastic_rotation``.
+"""The paper's MSP claim, done right, on ``stochastic_rotation``.
 
 ``dX = J X dt + c J X ∘dW`` (Stratonovich) or ``+ c J X dW`` (Itô), H = |X|²/2,
 c = 0.8: the noise ``Σ(x) = cJx`` is coisotropic (∇HᵀΣ = 0) and R = 0 in both

@@ -1,6 +1,6 @@
 """sphnn: stochastic port-Hamiltonian systems and port-Hamiltonian neural networks.
 
-The public surface (SPEC §8) is re-exported here.
+The public surface is re-exported here.
 """
 
 from __future__ import annotations
@@ -42,7 +42,8 @@ __all__ = [
     "interconnect", "replicate",
     "PHS", "SimulationError", "Solution", "Trajectory", "calculus", "canonical_J",
     "coisotropy_residual",
-    "enable_x64", "generator", "ito_correction", "schemes", "simulate", "solve", "solve_adaptive", "systems",
+    "enable_x64", "generator", "ito_correction", "schemes", "simulate", "solve", "solve_adaptive",
+    "systems",
 ]
 
 

@@ -100,7 +100,7 @@ def generator(sys, phi: Callable | None = None) -> Callable:
     """The Itô generator ``Lφ = ∇φᵀ b + ½ tr(Σ C Σᵀ ∇²φ)`` (paper eq.
     ``eq:ito_generator``), ``b`` the Itô drift, as a function ``(t, x, u=None) -> Lφ``.
 
-    For ``φ = H`` this is ``−∇HᵀR∇H + yᵀu + ∇Hᵀc + ½ tr(ΣΣᵀ∇²H)`` (SPEC §1);
+    For ``φ = H`` this is ``−∇HᵀR∇H + yᵀu + ∇Hᵀc + ½ tr(ΣΣᵀ∇²H)``;
     ``phi`` defaults to the Hamiltonian.
     """
     phi = sys.hamiltonian if phi is None else phi
@@ -116,7 +116,7 @@ def generator(sys, phi: Callable | None = None) -> Callable:
 def energy_injection(sys, t, x, u=None) -> Float[Array, ""]:
     """Energy injected by the noise per unit time,
     ``∇Hᵀ(c + a) + ½ tr(B C Bᵀ ∇²H)`` with ``c`` the Itô correction and ``a``
-    the extra drift (SPEC §1, energy ledger)."""
+    the extra drift (docs/conventions.md, energy ledger)."""
     u = sys.default_input(t, x) if (u is None and sys.input_dim) else u
     e = sys.grad_H(x)
     extra = sys.drift(t, x, u) - sys.declared_drift(t, x, u)

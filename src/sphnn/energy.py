@@ -1,4 +1,4 @@
-"""The energy ledger of simulated paths and the verification of passivity (SPEC §1).
+"""The energy ledger of simulated paths and the verification of passivity.
 
 **Energy ledger** (Itô form, paper eqs. ``eq:ito_generator``, ``eq:gen_H_with_y``):
 over each saved interval ``[t_k, t_{k+1}]`` of length ``Δt``::
@@ -25,7 +25,7 @@ quadratic ``H``, any ``H`` with the discrete gradient scheme).
 - ``weak``: ``E H(X_t) − E H(X_0) ≤ E ∫₀ᵗ uᵀy δZ^C`` for all t;
 - ``msp``: mean-square passivity: ``R ⪰ 0``, coisotropy ``∇HᵀΣ = 0``, and
   ``V_t = H(X_t) − ∫₀ᵗ uᵀy ds`` a supermartingale, i.e. ``LH − yᵀu ≤ 0`` on the
-  visited states (the Itô term ``½tr(ΣΣᵀ∇²H)`` included: SPEC §1 corrects
+  visited states (the Itô term ``½tr(ΣΣᵀ∇²H)`` included: docs/conventions.md corrects
   the paper's MSP sufficiency theorem, which drops it), with the empirical
   check ``E V_t ≤ E V_0``;
 - ``discrete``: ``E[ΔH^k] ≤ h E[(y^k)ᵀu^k]`` for every step k (eq. ``eq:passive``).
@@ -101,7 +101,7 @@ class Ledger(eqx.Module):
 
 
 def energy_ledger(sys, traj) -> Ledger:
-    """The energy ledger of ``traj`` (paths of ``sys``): SPEC §1, "Energy ledger".
+    """The energy ledger of ``traj`` (paths of ``sys``) (docs/conventions.md, "Energy ledger").
 
     ``stored = H(X_t) − H(X_0)`` is split into ``dissipated = −∫∇HᵀR∇H dt``,
     ``supplied = ∫yᵀu dt``, ``injected = ∫(∇Hᵀ(c + a) + ½tr(BCBᵀ∇²H)) dt``,
@@ -298,7 +298,7 @@ def check_passivity(sys, traj, kind: str = "weak", confidence: float = 0.99, *,
                     tol: float | None = None, ledger: Ledger | None = None,
                     max_states: int = 4096) -> PassivityReport:
     """Test the passivity of ``sys`` from its paths ``traj`` (module docstring;
-    Definition ``def:passivity``, eqs. ``sp``, ``wp``, ``eq:passive``, SPEC §1).
+    Definition ``def:passivity``, eqs. ``sp``, ``wp``, ``eq:passive``).
 
     Parameters
     ----------

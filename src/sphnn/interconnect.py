@@ -1,4 +1,4 @@
-"""Interconnection of SPHS and Dirac structures (SPEC §3, paper §1.2 and §4.1).
+"""Interconnection of SPHS and Dirac structures (docs/interconnection.md, paper §1.2 and §4.1).
 
 Power-preserving interconnection (paper Proposition ``prop:51``)
 -----------------------------------------------------------------

@@ -152,8 +152,8 @@ def solve(
       built-in (``"H"``, ``"x"``, ``"moments"``, ``"ledger"``,
       ``"passivity"``), a list or a dict of them (:mod:`sphnn.streaming`).
       Paths are integrated ``chunk_size`` at a time; memory ``O(chunk)``.
-    - ``chunk_size``: paths per chunk with ``observe`` (default 65536,
-      rounded up to a multiple of 128).
+    - ``chunk_size``: at most this many paths per chunk with ``observe``
+      (default 65536; chunks of equal size, a multiple of 128, little padding).
     - ``streams``: the Brownian streams. ``"per_step"`` (the default without
       ``observe``): step ``k`` draws all paths' increments at once from
       ``fold_in(key, k)``. ``"per_path"`` (the default and the only choice

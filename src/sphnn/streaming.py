@@ -254,11 +254,16 @@ def finalise(m: Moments, flat: bool) -> dict:
 
 
 def chunking(n_paths: int, chunk_size: int | None) -> tuple[int, int, int]:
-    """``(chunk, block, n_chunks)``: the chunk is a multiple of the block,
-    both independent of the number of devices."""
+    """``(chunk, block, n_chunks)``: at most ``chunk_size`` paths a chunk (up
+    to the rounding), as few chunks as that allows, each the same multiple of
+    the block (little padding); independent of the number of devices."""
+    if chunk_size is not None and (isinstance(chunk_size, bool) or int(chunk_size) < 1):
+        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
     block = min(BLOCK, 1 << max(0, math.ceil(math.log2(n_paths))))
-    chunk = min(n_paths, CHUNK) if chunk_size is None else int(chunk_size)
-    chunk = -(-chunk // block) * block
+    limit = min(n_paths, CHUNK if chunk_size is None else int(chunk_size))
+    n_chunks = -(-n_paths // limit)
+    per_chunk = -(-n_paths // n_chunks)
+    chunk = -(-per_chunk // block) * block
     return chunk, block, -(-n_paths // chunk)
 
 

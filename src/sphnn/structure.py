@@ -1,6 +1,6 @@
 """The stochastic port-Hamiltonian system (SPHS) as an immutable Equinox module.
 
-Itô form (paper eq. ``new``, ``eq:phs_drift``; SPEC §1)::
+Itô form (paper eq. ``new``, ``eq:phs_drift``)::
 
     dX = [ (J(X) − R(X)) ∇H(X) + G(X) u ] dt + Σ(X) dW
     y  = G(X)ᵀ ∇H(X),        z = Σ(X)ᵀ ∇H(X)

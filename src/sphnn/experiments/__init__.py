@@ -1,4 +1,4 @@
-"""The paper's experiments (SPEC §6), one module each, run by ``sphnn reproduce``.
+"""The paper's experiments, one module each, run by ``sphnn reproduce``.
 
 Each writes ``OUT/NAME/{config.json, metrics.json, figures/*.png, report.md}``
 and ``OUT/index.html`` covers every experiment in ``OUT``.

@@ -70,7 +70,9 @@ def network_initial(N: int, topology: str = "ring", stretch: float = 0.2):
 def _part_model(width, key, *, coisotropic=False):
     opts = dict(R_mask=[[0, 0], [0, 1]])
     if coisotropic:
-        opts.update(coisotropic=True, diffusion="full", noise_dim=1, init_noise=0.3)
+        # ε of the projection ĝĝᵀ = ∇H∇Hᵀ/(‖∇H‖² + ε): 1e-12 leaves cosines ~1e-7 near
+        # H's minimum, above check_passivity's 1e-8
+        opts.update(coisotropic=True, diffusion="full", noise_dim=1, init_noise=0.3, eps=1e-24)
     else:
         opts.update(noise_mask=[[0, 0], [0, 1]])
     return nn.PortedPHNN(2, width=width, hamiltonian=nn.Separable("quadratic"), key=key, **opts)
@@ -107,7 +109,9 @@ def _law(system, true_system, x0, T, dt, paths, key, save_every):
                          z_mean_max=float(z.max()), z_mean_T_max=float(z[-1].max()),
                          cov=cov, mean=mean, x=x)
     H_true = np.asarray(jax.vmap(jax.vmap(true_system.hamiltonian))(ref.x)).mean(0)
-    H_learned = np.asarray(jax.vmap(jax.vmap(system.hamiltonian))(traj.x)).mean(0)
+    # H_θ is defined up to a constant: gauge it to H_θ(0) = 0 as the true H
+    H_learned = (np.asarray(jax.vmap(jax.vmap(system.hamiltonian))(traj.x)).mean(0)
+                 - float(system.hamiltonian(jnp.zeros(system.state_dim))))
     Q = np.asarray(jax.hessian(true_system.hamiltonian)(jnp.zeros(true_system.state_dim)))
     H_exact = np.asarray(quadratic_expectation(jnp.asarray(Q), jnp.asarray(ms), jnp.asarray(Ps)))
     return t, ms, Ps, out, dict(H_exact=H_exact, H_true_mc=H_true, H_learned=H_learned)
@@ -135,7 +139,7 @@ def run(ctx: Context) -> Result:
     k, m, c, sigma, kappa = 1.0, 1.0, 0.3, 0.3, 0.5
     n_traj = ctx.setting("n_traj", 64, 256)
     t1 = ctx.setting("t1", 20.0, 40.0)
-    dt_data = ctx.setting("dt_data", 0.05, 0.05)
+    dt_data = ctx.setting("dt_data", 0.02, 0.02)
     steps = ctx.setting("steps", 1500, 4000)
     width = ctx.setting("width", 16, 32)
     batch = ctx.setting("batch", 512, 1024)
@@ -150,13 +154,14 @@ def run(ctx: Context) -> Result:
     base_steps = ctx.setting("base_steps", 600, 2000)
     excitation = nn.Multisine(rms=1.0, f_min=0.02, f_max=0.5, n_freq=16)
     save_every = max(1, round(0.1 / dt))
+    sub = max(1, round(dt_data / 0.01))  # simulation step 0.01 for the data
     timings = {}
 
     # 1. one part, excited, learned
     true_part = oscillator(k, m, c, sigma)
     start = time.perf_counter()
     data = nn.generate(true_part, n_traj, t1, dt_data, key=ctx.key(0), excitation=excitation,
-                       substeps=5, x0=nn.uniform(-1.0, 1.0))
+                       substeps=sub, x0=nn.uniform(-1.0, 1.0))
     timings["part_data_s"] = time.perf_counter() - start
     start = time.perf_counter()
     fitted = _fit(_part_model(width, ctx.key(1)), data, steps, batch, ctx.seed)
@@ -196,7 +201,7 @@ def run(ctx: Context) -> Result:
     ring8 = nn.spring_network(true_part, net_N, stiffness=kappa)
     n8 = ring8.state_dim
     lo = np.concatenate([np.tile([-1.0, -1.0], net_N), np.full(net_N, -0.5)])
-    net_data = nn.generate(ring8, net_traj, t1, dt_data, key=ctx.key(4), substeps=5,
+    net_data = nn.generate(ring8, net_traj, t1, dt_data, key=ctx.key(4), substeps=sub,
                            x0=nn.uniform(jnp.asarray(lo), -jnp.asarray(lo)))
     start = time.perf_counter()
     tied = _fit(nn.NetworkModel(_part_model(width, ctx.key(5)), net_N, stiffness=kappa),
@@ -209,8 +214,8 @@ def run(ctx: Context) -> Result:
     nN = ringN.state_dim
     loN = np.concatenate([np.tile([-1.0, -1.0], mid_N), np.full(mid_N, -0.5)])
     uN = nn.uniform(jnp.asarray(loN), -jnp.asarray(loN))
-    dataN = nn.generate(ringN, net_traj, t1, dt_data, key=ctx.key(6), substeps=5, x0=uN)
-    test = nn.generate(ringN, 4, t1, dt_data, key=ctx.key(7), substeps=5, x0=uN)
+    dataN = nn.generate(ringN, net_traj, t1, dt_data, key=ctx.key(6), substeps=sub, x0=uN)
+    test = nn.generate(ringN, 4, t1, dt_data, key=ctx.key(7), substeps=sub, x0=uN)
     states = jnp.asarray(test.x[:, ::10].reshape(-1, nN))
     baselines = {
         "monolithic pHNN": nn.StochasticPHNN(nN, width=width, J="learned", key=ctx.key(8)),
@@ -241,9 +246,9 @@ def run(ctx: Context) -> Result:
     # 6. passivity of a composite of coisotropic learned parts
     co_part = oscillator(k, m, c, sigma, coisotropic=True)
     co_data = nn.generate(co_part, max(16, n_traj // 4), t1, dt_data, key=ctx.key(10),
-                          excitation=excitation, substeps=5, scheme="heun")
+                          excitation=excitation, substeps=sub, scheme="heun")
     co_model = _fit(_part_model(width, ctx.key(11), coisotropic=True), co_data,
-                    max(200, steps // 4), batch, ctx.seed).model
+                    max(150, steps // 10), batch, ctx.seed).model
     co_ring = nn.spring_network(co_model.as_system(), 8, stiffness=kappa, damping=0.1)
     co_traj = simulate(co_ring, network_initial(8), 2.0, dt, key=ctx.key(12), n_paths=256,
                        scheme="heun", save_every=10)
@@ -327,7 +332,10 @@ def run(ctx: Context) -> Result:
         "tied_part": {"c_learned": float(tied_part.R[1, 1]),
                       "sigma_learned": float(tied_part.noise[1, 1])},
         "passivity_msp": {"coisotropic_composite": msp.holds, "additive_composite": msp_add.holds,
-                          "margin": msp.margin},
+                          "margin": msp.margin, "verdict": msp.verdict,
+                          "failed": [k2 for k2, v in msp.conditions.items() if v is False],
+                          "additive_failed": [k2 for k2, v in msp_add.conditions.items()
+                                              if v is False]},
         "timings_s": {**{k2: round(v, 2) for k2, v in timings.items()},
                       **{f"fit {k2}": round(v, 2) for k2, v in base_time.items()}},
         "n_params": {"part": part.n_params(),

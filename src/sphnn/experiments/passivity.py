@@ -113,7 +113,7 @@ def run(ctx: Context) -> Result:
               f"coisotropic Itô rotation: MSP {word(ri['msp'].holds)}, weak passivity "
               f"{word(ri['weak'].holds)}; LH − yᵀu up to {growth:.3g} (= c²|x|²/2)",
               ri["msp"].holds is True and ri["weak"].holds is not False,
-              "the paper drops ½tr(ΣΣᵀ∇²H), which coisotropy does not remove (SPEC §1)"),
+              "the paper drops ½tr(ΣΣᵀ∇²H), which coisotropy does not remove"),
         Claim("coisotropic noise read in the Stratonovich sense keeps the pathwise balance",
               "H(X_t) − H(X_0) = ∫⟨∇H, δX⟩ (eq. pathwise_energy) with ∇HᵀΣ = 0",
               f"strong passivity {word(rs['strong'].holds)}, worst excess "

@@ -1,4 +1,4 @@
-"""Port-Hamiltonian neural networks (SPEC §5): data, models, the paper's losses,
+"""Port-Hamiltonian neural networks: data, models, the paper's losses,
 training and evaluation.
 
     data     = sphnn.nn.generate(sys, n_traj=25, t1=30, dt=0.1, key=key)

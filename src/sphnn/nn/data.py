@@ -29,7 +29,7 @@ from jaxtyping import Array, Float, Int, PRNGKeyArray
 
 from ..simulate import simulate
 from ..solve import solve, solve_adaptive
-from ..trajectory import save_npz
+from ..trajectory import read_npz, save_npz
 
 FORMAT = "sphnn.nn dataset"
 FORMAT_VERSION = 1
@@ -474,8 +474,9 @@ def estimate_derivatives(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, str]
 
 def _read_npz(path):
     try:
-        with np.load(path, allow_pickle=False) as data:
-            contents = {k: data[k] for k in data.files}
+        # The safe reader: a random, truncated or crafted file is named as such
+        # (never NumPy's allow_pickle text, never a giant allocation).
+        contents = read_npz(path, what="sphnn dataset (.npz)")
     except ValueError as err:
         if "object arrays" in str(err).lower():
             raise ValueError(

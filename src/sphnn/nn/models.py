@@ -1,4 +1,4 @@
-"""Learned models: port-Hamiltonian networks and their baselines (SPEC §5).
+"""Learned models: port-Hamiltonian networks and their baselines.
 
 Every model is an immutable ``eqx.Module`` with
 
@@ -418,7 +418,7 @@ class MLPField(LearnedModel):
 
 # ------------------------------------------------------------ StochasticPHNN
 class StochasticPHNN(LearnedModel):
-    """Stochastic port-Hamiltonian network (SPEC §5)::
+    """Stochastic port-Hamiltonian network::
 
         dX = [(J − R_θ(X)) ∇H_θ(X) + G F_θ(t)] dt + Σ_θ(X) dW
 
@@ -440,7 +440,7 @@ class StochasticPHNN(LearnedModel):
     - ``coisotropic=True``: ``Σ_θ = (I − ∇H∇Hᵀ/(‖∇H‖² + ε)) Σ̃_θ`` (paper eq.
       ``eq:coisotropy`` holds up to ``ε``: ``|∇Hᵀ Σ_θ| ≤ √ε |Σ̃_θ|/2``), read in
       the Stratonovich sense by default, so that ``dH = (−∇HᵀR∇H + yᵀu) dt`` on
-      every path and the model is passive by construction (SPEC §1). The Itô
+      every path and the model is passive by construction. The Itô
       drift correction ``½ Σ_k (DΣ_k) Σ_k`` is computed by autodiff through
       :meth:`sphnn.PHS.drift`. ``convention="ito"`` reads the same Σ in the Itô
       sense: it is then energy-injecting at the rate ``½ tr(ΣΣᵀ∇²H)``.

@@ -1,4 +1,4 @@
-"""Numerical schemes for SPHS, one module per family (SPEC §2)."""
+"""Numerical schemes for SPHS, one module per family."""
 
 from .base import AbstractScheme
 from .collocation import Gauss, Gauss1, Gauss2, Gauss3, Midpoint

@@ -13,7 +13,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 
 def truncation_bound(h, k: float = 2.0):
-    """``A_h = √(2k|ln h|) √h`` (Milstein, Repin & Tretyakov), SPEC §2."""
+    """``A_h = √(2k|ln h|) √h`` (Milstein, Repin & Tretyakov), docs/conventions.md."""
     return jnp.sqrt(2.0 * k * jnp.abs(jnp.log(h))) * jnp.sqrt(h)
 
 

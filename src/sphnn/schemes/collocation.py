@@ -1,5 +1,5 @@
 """Gauss–Legendre collocation: the stochastic implicit midpoint rule and the
-discrete-time port-Hamiltonian systems of Kotyczka & Lefèvre (SPEC §2).
+discrete-time port-Hamiltonian systems of Kotyczka & Lefèvre.
 
 The s-stage Gauss method is applied to the *frozen-noise* field
 ``f(x) + B(x) ΔW/h`` over one step (Definition ``def:dsphs``, paper eq.
@@ -31,15 +31,19 @@ Orders: s = 1 (midpoint) has strong order ½ in general and 1 for commutative
 noise; weak order 1 (2 for additive noise). Deterministic order 2s.
 
 The stage equations, in the increments ``Z_i = X_i − x`` (well scaled, O(h)),
-are solved by Newton's method (:class:`optimistix.Newton`) from the explicit
-Euler predictor ``Z_i = c_i (h f(x) + B(x) ΔW)``, with the Cauchy criterion
-``|ΔZ| ≤ atol + rtol |Z|`` and ``|F(Z)| ≤ atol`` (defaults ``1e-12`` in float64,
-``1e-5`` in float32). Failure to converge within ``max_steps`` is reported as
+are solved from the explicit Euler predictor ``Z_i = c_i (h f(x) + B(x) ΔW)``
+with the Cauchy criterion ``|ΔZ| ≤ atol + rtol |Z|`` (defaults ``1e-12`` in
+float64, ``1e-5`` in float32) by the scheme's ``iteration`` (:func:`newton_solve`):
+by default (``"auto"``) the simplified Newton method whose matrix
+``I − A ⊗ ∂k/∂x(x)`` is built from one ``n × n`` Jacobian and inverted once per
+step (for s = 2 through its commuting ``n × n`` blocks), for up to
+:data:`DENSE_LIMIT` unknowns, and the matrix-free Newton–Krylov method (GMRES on
+Jacobian-vector products) above; ``"picard"`` (fixed point with a contraction
+bound) is the cheapest for large non-stiff networks, ``"newton"`` the full
+Newton of Optimistix. Failure to converge within ``max_steps`` is reported as
 ``aux["converged"] = False``, which :func:`sphnn.simulate` turns into an error
 naming the step, time and path (``sphnn.solve`` returns it as the path's
-status). The Newton matrix is dense (``s n × s n``, built
-by forward-mode autodiff), which is right for ``n`` up to a few hundred; for
-larger systems pass a matrix-free ``linear_solver`` (e.g. ``lineax.GMRES``).
+status).
 """
 
 from __future__ import annotations
@@ -59,7 +63,7 @@ from .base import AbstractScheme
 _S3 = np.sqrt(3.0)
 _S15 = np.sqrt(15.0)
 
-#: Gauss–Legendre tableaux ``(c, A, b)`` (SPEC §2).
+#: Gauss–Legendre tableaux ``(c, A, b)``.
 TABLEAUX: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {
     1: (np.array([0.5]), np.array([[0.5]]), np.array([1.0])),
     2: (

@@ -1,5 +1,5 @@
 """The Gonzalez (midpoint) discrete gradient scheme: an exact discrete energy
-balance for any Hamiltonian (SPEC §2).
+balance for any Hamiltonian.
 
 Gonzalez's discrete gradient of ``H`` between ``x`` and ``x'``, with
 ``m = (x + x')/2`` and ``Δ = x' − x``::
@@ -27,9 +27,10 @@ order ½ (1 for commutative noise), weak order 1.
 
 For ``|Δ|`` below ``√ε_mach (1 + |x|)`` the correction term is dropped (it is
 ``O(|Δ|²)`` there, and its quotient would be dominated by round-off). The
-implicit equation for ``Δ`` is solved by :class:`optimistix.Newton` from the
-Euler predictor, with the tolerances of
-:class:`sphnn.schemes.collocation.AbstractImplicitScheme`.
+implicit equation for ``Δ`` is solved from the Euler predictor by the scheme's
+``iteration`` (default: the simplified Newton with the midpoint matrix
+``I − ½ ∂k/∂x(x)``, see :func:`sphnn.schemes.collocation.newton_solve`), with the
+tolerances of :class:`sphnn.schemes.collocation.AbstractImplicitScheme`.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Reference systems (SPEC §4), each a function returning a :class:`sphnn.PHS`.
+"""Reference systems, each a function returning a :class:`sphnn.PHS`.
 
 ``get(name, **params)`` builds one by name; :data:`REGISTRY` is what the CLI's
 ``sphnn systems`` lists.

@@ -1,4 +1,5 @@
-"""A rotation with multiplicative, energy-tangent noise: the MSP counterexample of SPEC §1."""
+"""A rotation with multiplicative, energy-tangent noise: the counterexample to the
+paper's mean-square-passivity claim (docs/conventions.md)."""
 
 from __future__ import annotations
 
