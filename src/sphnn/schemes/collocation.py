@@ -323,10 +323,14 @@ class Gauss(AbstractImplicitScheme):
         if self.stages not in TABLEAUX:
             raise ValueError(f"Gauss collocation has 1, 2 or 3 stages, got {self.stages}")
 
-    def step(self, system, t, h, x, dW, control):
-        c_np, A_np, b_np = TABLEAUX[self.stages]
+    def collocate(self, system, t, h, x, dW, control):
+        """Solve the stage equations of one step: returns the stage states
+        ``X (s, n)``, the stage increments ``K = h f(t_i, X_i) + B(X_i)ΔW``, the
+        stage ``(u_i, f_i, B(X_i)ΔW)`` and whether the solve converged. Shared by
+        :meth:`step` and every scheme built on the Gauss stages."""
+        c_np, A_np, _ = TABLEAUX[self.stages]
         dtype = x.dtype
-        c, A, b = (jnp.asarray(v, dtype) for v in (c_np, A_np, b_np))
+        c, A = (jnp.asarray(v, dtype) for v in (c_np, A_np))
         s, n = self.stages, x.shape[0]
         ts = t + c * h
 
@@ -369,7 +373,15 @@ class Gauss(AbstractImplicitScheme):
         z0 = (c[:, None] * K0[None, :]).reshape(-1)
         z, converged = newton_solve(self, residual, z0, None, jacobian, inverse=True)
         X = x + z.reshape(s, n)
-        K, (U, Fs, Gs) = stages(X)
+        K, stage_values = stages(X)
+        return X, K, stage_values, converged
+
+    def step(self, system, t, h, x, dW, control):
+        c_np, _, b_np = TABLEAUX[self.stages]
+        c, b = (jnp.asarray(v, x.dtype) for v in (c_np, b_np))
+        ts = t + c * h
+        s = self.stages
+        X, K, (U, Fs, Gs), converged = self.collocate(system, t, h, x, dW, control)
         x_next = x + _combine(b[None], K)[0]
         terms = [_stage_balance(system, ts[i], X[i], U[i], Fs[i], Gs[i], dW) for i in range(s)]
         aux = {k: (h if k in _RATES else 1.0) * sum(b[i] * terms[i][k] for i in range(s))

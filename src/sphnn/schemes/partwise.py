@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 
 from ..structure import matvec
-from .collocation import TABLEAUX, AbstractImplicitScheme, newton_solve
+from .collocation import TABLEAUX, AbstractImplicitScheme, Gauss
 
 __all__ = ["PartwiseGauss", "partwise"]
 
@@ -61,27 +61,12 @@ class PartwiseGauss(AbstractImplicitScheme):
                                 "composite (exact for quadratic H)")
 
     def step(self, system, t, h, x, dW, control):
-        c_np, A_np, b_np = TABLEAUX[self.stages]
+        b = jnp.asarray(TABLEAUX[self.stages][2], x.dtype)
         dtype = x.dtype
-        c, A, b = (jnp.asarray(v, dtype) for v in (c_np, A_np, b_np))
-        s, n = self.stages, x.shape[0]
-        ts = t + c * h
-
-        def stage(ti, Xi):
-            ui = control(ti, Xi)
-            fi = system.stratonovich_drift(ti, Xi, ui)
-            gi = system.noise_increment(ti, Xi, dW, ui)
-            return h * fi + gi, (ui, gi)
-
-        def residual(zflat, _):
-            Z = zflat.reshape(s, n)
-            K, _ = jax.vmap(stage)(ts, x + Z)
-            return (Z - A @ K).reshape(-1)
-
-        K0, _ = stage(t, x)
-        z, converged = newton_solve(self, residual, (c[:, None] * K0[None, :]).reshape(-1), None)
-        X = x + z.reshape(s, n)
-        K, (U, Gs) = jax.vmap(stage)(ts, X)
+        gauss = Gauss(stages=self.stages, rtol=self.rtol, atol=self.atol,
+                      max_steps=self.max_steps, linear_solver=self.linear_solver,
+                      iteration=self.iteration)
+        X, K, (U, _, Gs), converged = gauss.collocate(system, t, h, x, dW, control)
         x_next = x + b @ K
         aux = {}
 
