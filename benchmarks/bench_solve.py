@@ -199,7 +199,11 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--skip-torch", action="store_true")
+    ap.add_argument("--forward-only", action="store_true",
+                    help="rerun the forward rows only and merge them into results/solve.json")
     args = ap.parse_args(argv)
+    if args.forward_only:
+        return rerun_forward(args)
     P, n, rep = (256, 100, 2) if args.quick else (args.paths, args.steps, args.repeats)
     dt = 0.01
     mlp = make_mlp()
@@ -250,6 +254,34 @@ def main(argv=None):
         RESULTS.parent.mkdir(exist_ok=True)
         RESULTS.write_text(json.dumps(res, indent=1))
         write_section(SECTION, markdown(res))
+    return res
+
+
+def rerun_forward(args):
+    """Re-measure the forward rows (same workload) and merge them into the saved
+    results, keeping the gradient rows and their machine note."""
+    res = json.loads(RESULTS.read_text())
+    P, n, dt = res["paths"], res["steps"], res["dt"]
+    mlp = make_mlp()
+    x0s = jnp.broadcast_to(jnp.asarray(X0, jnp.float32), (P, 2))
+    key = jax.random.key(0)
+    runs = {"forward_solve": solve_forward(mlp, x0s, n, dt, key),
+            "forward_scan": scan_forward(mlp, x0s, n, dt, key)[1]}
+    for fn in runs.values():
+        timed(fn)
+    times = {k: [] for k in runs}
+    for _ in range(args.repeats):
+        for k, fn in runs.items():
+            times[k].append(timed(fn))
+    for k, v in times.items():
+        res["times_s"][k] = v
+        res["best_s"][k] = min(v)
+    res["speed_ratios"]["solve_vs_scan_forward"] = (res["best_s"]["forward_scan"]
+                                                    / res["best_s"]["forward_solve"])
+    res["machine"]["forward_rerun_loadavg"] = list(os.getloadavg())
+    print(json.dumps({k: res["best_s"][k] for k in runs}), res["speed_ratios"])
+    RESULTS.write_text(json.dumps(res, indent=1))
+    write_section(SECTION, markdown(res))
     return res
 
 

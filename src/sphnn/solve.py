@@ -380,7 +380,8 @@ def _ascan(primals, f, n):
     JAX's own transpose of the scan (``docs/benchmarks.md``), which stacks the
     residuals of every operation of every step."""
     params, init, offset = primals
-    return _ascan_forward(f, params, init, offset, n)[:2]
+    # Not differentiated: a plain scan (the blocks only serve the reverse pass).
+    return jax.lax.scan(lambda c, i: f(params, c, offset + i), init, jnp.arange(n))
 
 
 def _ascan_forward(f, params, init, offset, n):
