@@ -306,7 +306,11 @@ def markdown(res):
              f"{res['steps']} Euler–Maruyama steps, float32, {res['machine']['cores']} cores "
              f"({res['machine']['cpu']}); best of {res['repeats']} interleaved rounds; "
              "the gradient is that of `mean_paths H_θ(X_T)` with respect to the network's "
-             "weights.", "", "| run | best time (s) |", "|---|---|"]
+             f"weights; load average {res['machine']['loadavg_start'][0]:.1f} at the start, "
+             f"{res['machine']['loadavg_end'][0]:.1f} at the end"
+             + (f", forward rows rerun at load {res['machine']['forward_rerun_loadavg'][0]:.1f}"
+                if "forward_rerun_loadavg" in res["machine"] else "") + ".", "",
+             "| run | best time (s) |", "|---|---|"]
     lines += [f"| {name} | {t:.3f} |" for name, t in rows]
     lines += ["", "Ratios (> 1: sphnn faster): "
               f"forward solve / scan {r['solve_vs_scan_forward']:.2f}×; "

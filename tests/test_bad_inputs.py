@@ -284,7 +284,8 @@ def test_crafted_meta_with_a_huge_system_is_refused_before_building(tmp_path):
         tmp_path / "crafted.npz")
     res = _cli("passivity", path)
     assert res.exit_code == 2
-    assert "200000000 states" in res.output and "dimension 4" in res.output
+    out = " ".join(res.output.split())  # the console may wrap the line anywhere
+    assert "200000000 states" in out and "dimension 4" in out, res.output
 
 
 # ================================================= harmful 6: checkpoint config

@@ -14,8 +14,9 @@ block is recomputed from its first carry on the way back and every step is
 differentiated by ``eqx.filter_vjp`` (Griewank's two-level checkpointing; the
 idea of Diffrax's ``RecursiveCheckpointAdjoint``), in both loops (over saved
 intervals, and over the steps inside one): ``O(√steps)`` carries for one extra
-forward evaluation, and 3–6× faster than JAX's transpose of the whole scan,
-which stacks the residuals of every operation of every step.
+forward evaluation, and faster than JAX's transpose of the whole scan, which
+stacks the residuals of every operation of every step (1.7–1.9× on 4096 paths ×
+1000 steps of an MLP Hamiltonian, more at small sizes; ``docs/benchmarks.md``).
 ``adjoint="recursive"`` nests ``jax.checkpoint`` blocks ``⌈log₈ steps⌉`` deep:
 ``O(log steps)`` carries for one extra forward evaluation per level (for very
 long runs).
@@ -376,9 +377,9 @@ def _ascan(primals, f, n):
     carries at the starts of ``≈ √n`` blocks are stored; on the way back each
     block is recomputed from its first carry and every step is differentiated
     by ``eqx.filter_vjp``, its parameter cotangents summed. Reverse memory
-    ``O(√n)`` carries; cost one extra forward pass. Measured 3–6× faster than
-    JAX's own transpose of the scan (``docs/benchmarks.md``), which stacks the
-    residuals of every operation of every step."""
+    ``O(√n)`` carries; cost one extra forward pass. Faster than JAX's own
+    transpose of the scan, which stacks the residuals of every operation of every
+    step (``docs/benchmarks.md``)."""
     params, init, offset = primals
     # Not differentiated: a plain scan (the blocks only serve the reverse pass).
     return jax.lax.scan(lambda c, i: f(params, c, offset + i), init, jnp.arange(n))
