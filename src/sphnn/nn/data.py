@@ -298,10 +298,10 @@ def _fields(system, ts, xs):
     return dxs, jax.vmap(jax.vmap(system.hamiltonian))(xs)
 
 
-@jax.jit
 def _forward_differences(ts, xs):
-    d = jnp.diff(xs, axis=1) / jnp.diff(ts)[None, :, None]
-    return jnp.concatenate([d, d[:, -1:]], axis=1)
+    # generate()'s derivatives of SDE paths: the Euler estimate of the drift.
+    T = np.broadcast_to(np.asarray(ts), np.shape(xs)[:2])
+    return jnp.asarray(estimate_derivatives(T, xs, order=1)[0], xs.dtype)
 
 
 # ------------------------------------------------------------------ batches
@@ -450,14 +450,16 @@ def load_trajectories(
                    u=None if u is None else jnp.asarray(u, float))
 
 
-def estimate_derivatives(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, str]:
+def estimate_derivatives(t: np.ndarray, x: np.ndarray, *,
+                         order: int = 2) -> tuple[np.ndarray, str]:
     """Time derivatives of sampled states ``x (N, T, n)`` at the times ``t (N, T)``.
 
     Second-order central differences (``numpy.gradient``: exact for
     quadratics, on non-uniform grids too; one-sided second order at the two
     ends), error ``O(Δt²)`` against ``O(Δt)`` for forward differences; with
-    only two times, forward differences. Returns the estimate and a
-    description of the method used.
+    only two times (or ``order=1``), forward differences
+    ``(x_{k+1} − x_k)/Δt`` with the last one repeated. Returns the estimate and
+    a description of the method used.
 
     For paths of an SDE neither is an estimate of the drift at ``x_k`` (the
     central difference also sees the noise that led to ``x_k``): the
@@ -465,7 +467,7 @@ def estimate_derivatives(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, str]
     and ignore these derivatives."""
     t = np.asarray(t, float)
     x = np.asarray(x, float)
-    if x.shape[1] < 3:
+    if order == 1 or x.shape[1] < 3:
         d = np.diff(x, axis=1) / np.diff(t, axis=1)[..., None]
         return np.concatenate([d, d[:, -1:]], axis=1), "estimated: forward finite differences"
     dx = np.stack([np.gradient(x[i], t[i], axis=0, edge_order=2) for i in range(x.shape[0])])
