@@ -13,6 +13,9 @@ sampling error) of the estimator. Reported: the relative drift error
 
     .venv/bin/python benchmarks/bench_coarse.py            # full (≈ 1 h on 2 busy cores)
     .venv/bin/python benchmarks/bench_coarse.py --quick    # oscillator, Δt = 0.1, 0.5
+    .venv/bin/python benchmarks/bench_coarse.py --tag more --jobs "duffing:0.05,0.2:*"
+    .venv/bin/python benchmarks/bench_coarse.py --merge benchmarks/results/coarse_*.json
+        # one row per (system, Δt, loss) into coarse.json, the figure and the table
 
 Writes benchmarks/results/coarse.json (or coarse_quick.json) and the figure
 docs/figures/coarse_sampling.png.
@@ -108,9 +111,13 @@ def losses(dt: float) -> dict:
 
 
 def run(systems, dts, *, n_traj: int, t1: float, steps: int, seed: int = 0, log=print,
-        save=None):
+        save=None, jobs=None):
+    """Fit every loss for every (system, Δt); ``jobs`` (a list of
+    ``(system, dts, loss names or None)``) restricts the grid to those cells."""
     rows = []
-    for name in systems:
+    if jobs is None:
+        jobs = [(name, dts, None) for name in systems]
+    for name, dts, only in jobs:
         build, theta = SYSTEMS[name]
         true = build()
         for dt in dts:
@@ -120,6 +127,8 @@ def run(systems, dts, *, n_traj: int, t1: float, steps: int, seed: int = 0, log=
                                else nn.uniform(-2.5, 2.5))
             states = data.x.reshape(-1, 2)[::7]
             for lname, loss in losses(dt).items():
+                if only is not None and lname not in only:
+                    continue
                 init = Parametric(0.6 * theta, jnp.log(jnp.asarray(2 * SIGMA)), name)
                 t0 = time.perf_counter()
                 res = nn.fit(init, data, loss, steps=steps, lr=0.05, batch_size=2048,
@@ -153,11 +162,12 @@ def plot(rows, path: Path):
     for j, s in enumerate(systems):
         for i, key in enumerate(("drift_error", "noise_error")):
             ax = axes[i, j]
-            for ln in names:
+            for k, ln in enumerate(names):
                 sel = [r for r in rows if r["system"] == s and r["loss"] == ln]
-                if sel:
-                    ax.loglog([r["dt"] for r in sel], [max(r[key], 1e-5) for r in sel], "o-",
-                              label=ln, ms=4)
+                if sel:  # markers and dashes tell apart curves that coincide (ekf, splitting)
+                    ax.loglog([r["dt"] for r in sel], [max(r[key], 1e-5) for r in sel],
+                              marker="osv^Dx"[k % 6], ls=("-", "--", ":")[k % 3],
+                              label=ln, ms=5 + (k % 2), mfc="none" if k % 2 else None)
             goal = [(0.1, 0.01 if i == 0 else 0.05), (0.5, 0.1)]
             ax.plot(*zip(*goal, strict=True), "k*", ms=10, label="goal" if j == 0 else None)
             ax.set_title(f"{s}: {'drift' if i == 0 else 'noise ΣΣᵀ'}")
@@ -188,6 +198,40 @@ def table(rows) -> str:
     return "\n".join(out)
 
 
+def parse_jobs(spec: str):
+    """``"van_der_pol:0.01:ekf,splitting;duffing:0.05,0.2:*"`` → job list."""
+    names = set(losses(0.1))
+    out = []
+    for part in filter(None, (p.strip() for p in spec.split(";"))):
+        system, dts, which = part.split(":")
+        if system not in SYSTEMS:
+            raise SystemExit(f"--jobs: unknown system {system!r} (one of {sorted(SYSTEMS)})")
+        only = None if which.strip() == "*" else [w.strip() for w in which.split(",")]
+        bad = [w for w in only or [] if w not in names]
+        if bad:
+            raise SystemExit(f"--jobs: unknown losses {bad} (one of {sorted(names)})")
+        out.append((system, tuple(float(v) for v in dts.split(",")), only))
+    return out
+
+
+def merge(paths, out: Path):
+    """All rows of the result files ``paths`` in one file, one row per
+    (system, Δt, loss) (a later file wins), ordered by system, Δt and loss."""
+    cells, settings = {}, None
+    for p in paths:
+        d = json.loads(Path(p).read_text())
+        settings = settings or d["settings"]
+        for r in d["rows"]:
+            cells[(r["system"], r["dt"], r["loss"])] = r
+    sys_order, loss_order = list(SYSTEMS), list(losses(0.1))
+    rows = sorted(cells.values(), key=lambda r: (sys_order.index(r["system"]), r["dt"],
+                                                 loss_order.index(r["loss"])))
+    settings = dict(settings, dts=sorted({r["dt"] for r in rows}), merged_from=[
+        Path(p).name for p in paths])
+    out.write_text(json.dumps(dict(settings=settings, rows=rows), indent=1))
+    return rows
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
@@ -195,7 +239,20 @@ def main():
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--dts", default=None, help="comma-separated sampling intervals")
     ap.add_argument("--tag", default=None, help="results/coarse_TAG.json (parallel runs)")
+    ap.add_argument("--jobs", default=None,
+                    help="only these cells: 'system:dt,dt:loss,loss;…' ('*' = every loss)")
+    ap.add_argument("--merge", nargs="+", default=None, metavar="JSON",
+                    help="merge these result files into results/coarse.json, plot, print the "
+                         "table; nothing is fitted")
     a = ap.parse_args()
+    if a.merge:
+        res = ROOT / "benchmarks" / "results" / "coarse.json"
+        rows = merge(a.merge, res)
+        fig = ROOT / "docs" / "figures" / "coarse_sampling.png"
+        plot(rows, fig)
+        print(table(rows))
+        print(f"wrote {res} and {fig}")
+        return
     if a.quick:
         systems, dts, kw = ["oscillator"], (0.1, 0.5), dict(n_traj=32, t1=10.0, steps=100)
     else:
@@ -212,7 +269,8 @@ def main():
         res.write_text(json.dumps(dict(settings=dict(kw, sigma=SIGMA, dts=list(dts)),
                                        rows=rows), indent=1))
 
-    rows = run(systems, dts, **kw, save=save)
+    rows = run(systems, dts, **kw, save=save,
+               jobs=None if a.jobs is None else parse_jobs(a.jobs))
     fig = ROOT / "docs" / "figures" / f"{stem.replace('coarse', 'coarse_sampling')}.png"
     plot(rows, fig)
     print(table(rows))

@@ -101,7 +101,7 @@ def bench_schemes(args) -> dict:
 # --------------------------------------------------------------------- ring
 def bench_ring(args) -> dict:
     from bench_interconnect import ring as interconnect_ring
-    from bench_simulate import ring_scan_runner
+    from simulate_runners import ring_scan_runner
 
     P, n, dt = args.ring_paths, args.ring_steps, 0.01
     key = jax.random.key(7)
@@ -164,6 +164,66 @@ def bench_ring_midpoint(args) -> dict:
               f"max |ΔH| per step {rows[k]['max_dH_per_step']:.2e} (H ≈ "
               f"{rows[k]['H_scale']:.3g})", flush=True)
     return {"config": dict(N=N, paths=P, steps=n, dt=dt, rounds=args.mid_rounds), "rows": rows}
+
+
+# ----------------------------------------------------------------- adaptive
+def _reach(pts, target):
+    """Time to an error ≤ target along (error, time) points (log-log interpolation)."""
+    pts = sorted(pts, key=lambda p: -p[0])
+    for (e0, w0), (e1, w1) in zip(pts, pts[1:], strict=False):
+        if e1 <= target <= e0 and e0 > e1:
+            a = (np.log(target) - np.log(e0)) / (np.log(e1) - np.log(e0))
+            return float(np.exp(np.log(w0) + a * (np.log(w1) - np.log(w0))))
+    return next((w for e, w in sorted(pts, key=lambda p: p[1]) if e <= target), None)
+
+
+def bench_adaptive(args) -> dict:
+    from sphnn.adaptive import adaptive_solve
+    from sphnn.systems import van_der_pol
+
+    s = van_der_pol(mu=args.vdp_mu)
+    P, T = args.ad_paths, args.ad_T
+    x0 = jnp.array([2.0, 0.0]) + 0.1 * jax.random.normal(jax.random.key(5), (P, 2))
+    ts = jnp.linspace(0.0, T, 11)
+    ref = np.asarray(sphnn.solve_adaptive(s, x0, ts, rtol=1e-12, atol=1e-12))
+    mid = Midpoint()
+    fns, meta = {}, {}
+    for h in args.ad_hs:
+        save = round((T / 10) / h)
+        fns[f"fixed h={h:g}"] = (lambda h=h, save=save: sphnn.solve(
+            s, x0, T, h, scheme=mid, save_every=save).x)
+        meta[f"fixed h={h:g}"] = dict(kind="fixed", h=h, attempts=T / h, scheme_steps=T / h)
+    sols = {}
+    for tol in args.ad_tols:
+        k = f"adaptive tol={tol:g}"
+        fns[k] = (lambda tol=tol: adaptive_solve(s, x0, ts, scheme=mid, rtol=tol, atol=tol).x)
+        sol = adaptive_solve(s, x0, ts, scheme=mid, rtol=tol, atol=tol)
+        sols[k] = sol
+        att = float(jnp.mean(sol.accepted + sol.rejected))
+        meta[k] = dict(kind="adaptive", tol=tol, attempts=att, scheme_steps=3 * att,
+                       accepted=float(jnp.mean(sol.accepted)),
+                       rejected=float(jnp.mean(sol.rejected)), ok=bool(jnp.all(sol.status == 0)))
+    times = timed(fns, args.rounds)
+    rows = {}
+    for k, f in fns.items():
+        err = float(np.max(np.abs(np.asarray(f()) - ref)))
+        rows[k] = dict(times[k], error=err, **meta[k])
+        if k in sols:
+            H = jax.vmap(jax.vmap(s.hamiltonian))(sols[k].x)
+            rows[k]["balance_residual"] = float(jnp.max(jnp.abs(
+                jnp.diff(H, axis=1) - sum(sols[k].balance.values()))))
+        print(f"adaptive: {k:>22} error {err:.2e}  steps {meta[k]['scheme_steps']:8.0f}  cpu "
+              f"{times[k]['cpu_s'] * 1e3:8.1f} ms", flush=True)
+    reach = {}
+    for target in args.ad_targets:
+        for kind in ("fixed", "adaptive"):
+            pts = [(r["error"], r["cpu_s"]) for r in rows.values() if r["kind"] == kind]
+            steps = [(r["error"], r["scheme_steps"]) for r in rows.values() if r["kind"] == kind]
+            reach[f"{kind} {target:g}"] = dict(cpu_s=_reach(pts, target),
+                                               scheme_steps=_reach(steps, target))
+    return {"config": dict(mu=args.vdp_mu, paths=P, T=T, rounds=args.rounds, hs=args.ad_hs,
+                           tols=args.ad_tols, targets=args.ad_targets), "rows": rows,
+            "reach": reach}
 
 
 # ------------------------------------------------------------------ markdown
@@ -238,6 +298,39 @@ def markdown(res: dict) -> str:
                   "numbers per path; Picard needs none (it stops on the contraction bound "
                   "q/(1 − q)|Δ| ≤ tol and reports a step whose iteration does not "
                   "contract), Newton–Krylov uses Jacobian-vector products only.", ""]
+    ad = res.get("adaptive")
+    if ad:
+        c, rows = ad["config"], ad["rows"]
+        lines += [f"**Adaptive steps** (`sphnn.adaptive.adaptive_solve`, step doubling + PI "
+                  f"controller around the implicit midpoint rule) on the Van der Pol oscillator "
+                  f"(μ = {c['mu']:g}, relaxation oscillations), {c['paths']} paths, t ∈ [0, "
+                  f"{c['T']:g}], deterministic; error: max over paths and 11 save times against "
+                  "Tsit5 at 1e-12; *scheme steps*: midpoint steps per path (an adaptive attempt "
+                  f"is three); CPU time best of {c['rounds']} rounds.", "",
+                  "| run | error | scheme steps | accepted / rejected | CPU (ms) | balance "
+                  "residual |", "|---|---:|---:|---:|---:|---:|"]
+        for k, r in rows.items():
+            acc = (f"{r['accepted']:.0f} / {r['rejected']:.0f}" if r["kind"] == "adaptive"
+                   else "–")
+            bal = f"{r['balance_residual']:.1e}" if "balance_residual" in r else "–"
+            lines.append(f"| {k} | {r['error']:.2e} | {r['scheme_steps']:.0f} | {acc} | "
+                         f"{r['cpu_s'] * 1e3:.1f} | {bal} |")
+        lines.append("")
+        for t in c["targets"]:
+            f, a = ad["reach"][f"fixed {t:g}"], ad["reach"][f"adaptive {t:g}"]
+
+            def fmt(v, unit):
+                scale = 1e3 if unit == "ms" else 1
+                return "not reached" if v is None else f"{v * scale:.0f} {unit}"
+            gain = (f": adaptive ×{f['cpu_s'] / a['cpu_s']:.1f} faster, ×"
+                    f"{f['scheme_steps'] / a['scheme_steps']:.1f} fewer steps"
+                    if f["cpu_s"] and a["cpu_s"] else "")
+            lines.append(f"- error {t:g}: fixed steps {fmt(f['cpu_s'], 'ms')} "
+                         f"({fmt(f['scheme_steps'], 'steps')}), adaptive {fmt(a['cpu_s'], 'ms')} "
+                         f"({fmt(a['scheme_steps'], 'steps')}){gain}.")
+        lines += ["", "The balance residual is the largest |ΔH − Σ balance terms| over the save "
+                  "intervals of the adaptive runs (H quadratic: the midpoint's balance is exact "
+                  "per step, so per accepted step).", ""]
     return "\n".join(lines) + "\n"
 
 
@@ -245,7 +338,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--replot", action="store_true")
-    ap.add_argument("--only", nargs="*", default=["schemes", "ring", "ring_midpoint"])
+    ap.add_argument("--only", nargs="*", default=["schemes", "ring", "ring_midpoint", "adaptive"])
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--paths", type=int, default=256)
     ap.add_argument("--T", type=float, default=10.0)
@@ -258,6 +351,13 @@ def main():
     ap.add_argument("--mid-steps", type=int, default=1000)
     ap.add_argument("--mid-rounds", type=int, default=2)
     ap.add_argument("--skip-krylov", action="store_true")
+    ap.add_argument("--vdp-mu", type=float, default=5.0)
+    ap.add_argument("--ad-paths", type=int, default=16)
+    ap.add_argument("--ad-T", type=float, default=20.0)
+    ap.add_argument("--ad-hs", type=float, nargs="*",
+                    default=[0.05, 0.025, 0.0125, 0.00625, 0.003125, 0.0015625])
+    ap.add_argument("--ad-tols", type=float, nargs="*", default=[1e-3, 1e-4, 1e-5, 1e-6, 1e-7])
+    ap.add_argument("--ad-targets", type=float, nargs="*", default=[1e-2, 1e-3, 1e-4])
     args = ap.parse_args()
     out = ROOT / "benchmarks" / "results" / "performance.json"
     if args.replot:
@@ -267,10 +367,12 @@ def main():
         args.rounds, args.paths, args.T = 1, 16, 1.0
         args.ring_sizes, args.ring_steps, args.ring_paths = [100, 1000], 20, 8
         args.mid_N, args.mid_steps, args.mid_paths, args.mid_rounds = 1000, 10, 4, 1
+        args.ad_paths, args.ad_T, args.ad_hs, args.ad_tols = 2, 4.0, [0.05, 0.0125], [1e-3, 1e-5]
     res = json.loads(out.read_text()) if out.exists() and not args.quick else {}
     meta = dict(cores=os.cpu_count(), cpu=cpu_name(), load_start=os.getloadavg()[0],
                 jax=jax.__version__, quick=args.quick)
-    parts = {"schemes": bench_schemes, "ring": bench_ring, "ring_midpoint": bench_ring_midpoint}
+    parts = {"schemes": bench_schemes, "ring": bench_ring, "ring_midpoint": bench_ring_midpoint,
+             "adaptive": bench_adaptive}
     for name in args.only:
         res[name] = parts[name](args)
     meta["load_end"] = os.getloadavg()[0]

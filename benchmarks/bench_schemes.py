@@ -177,23 +177,42 @@ def markdown(results, meta):
             lines += [f"Wall time to reach an energy error of {target:g}: " + "; ".join(cells)
                       + ".", ""]
     lines += meta["summary"]
+    lines += ["", reading(results)]
+    return "\n".join(lines) + "\n"
+
+
+def reading(results) -> str:
+    """The verdict paragraph, every number and ranking read from ``results``."""
     det = results["deterministic"]
     h_min = min(r["h"] for r in det)
     wall = {r["scheme"]: r["wall_s"] for r in det if r["h"] == h_min}
-    lines += ["", "Reading: per step the implicit schemes cost "
-              f"{wall['midpoint'] / wall['heun']:.0f}× (midpoint), "
-              f"{wall['gauss2'] / wall['heun']:.0f}× (gauss2) and "
-              f"{wall['discrete_gradient'] / wall['heun']:.0f}× (discrete_gradient) a Heun step "
-              f"(h = {h_min:g}): a batched Newton solve (Optimistix, dense LU, tolerance 1e-12) "
-              "against two drift evaluations. For a loose energy error Heun is therefore the "
-              "cheapest; Gauss-2 (order 4) is the only scheme here that reaches 1e-5 and "
-              "below; the discrete gradient is the only one whose energy balance is exact "
-              "(round-off) for the quartic H, and Gauss collocation's balance defect falls as "
-              "h^{2s+1}. With σ = 0.1 the energy error is set by the noise discretisation "
-              "(strong order 1 for additive noise) and the Stratonovich schemes tie; "
-              "Euler–Maruyama's energy error is first order with a large constant (it gains "
-              "energy every step)."]
-    return "\n".join(lines) + "\n"
+    loose, tight = 1e-2, 1e-5
+    reach = {t: {s: work_to_reach(det, s, t) for s in SCHEMES} for t in (loose, tight)}
+    cheap = min((v, s) for s, v in reach[loose].items() if v is not None)[1]
+    tight_ok = [s for s, v in reach[tight].items() if v is not None]
+    bal = {s: max(r["balance_residual"] for r in det if r["scheme"] == s) for s in SCHEMES}
+    exact = [s for s, v in bal.items() if v < 1e-12]
+    noisy = results.get("σ = 0.1")
+    text = ("Reading: per step (h = " f"{h_min:g}) the implicit schemes cost "
+            + ", ".join(f"{wall[s] / wall['heun']:.1f}× ({s})" for s in
+                        ("midpoint", "gauss2", "discrete_gradient"))
+            + " a Heun step (wall time): their stage equations are solved by the default "
+            "`iteration=\"auto\"`, a simplified Newton method (one n × n Jacobian per step, "
+            "factored once, tolerance 1e-12). "
+            f"For an energy error of {loose:g} the cheapest scheme is {cheap}; "
+            + (f"{', '.join(tight_ok)} reach{'es' if len(tight_ok) == 1 else ''} {tight:g} "
+               "at these steps" if tight_ok else f"no scheme reaches {tight:g} at these steps")
+            + "; the balance residual is at round-off (< 1e-12) for "
+            + (", ".join(exact) if exact else "no scheme")
+            + " (Gauss collocation's defect falls as h^{2s+1} for the quartic H).")
+    if noisy:
+        errs = {s: min(r["energy_error"] for r in noisy if r["scheme"] == s) for s in SCHEMES}
+        strat = [s for s in SCHEMES if s != "euler_maruyama"]
+        lo, hi = min(errs[s] for s in strat), max(errs[s] for s in strat)
+        text += (f" With σ = 0.1 the smallest energy errors of the Stratonovich schemes lie "
+                 f"within {lo:.2e}–{hi:.2e} (set by the noise discretisation); "
+                 f"Euler–Maruyama's is {errs['euler_maruyama']:.2e}.")
+    return text
 
 
 def summarise(results, targets):

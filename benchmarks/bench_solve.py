@@ -68,6 +68,13 @@ def timed(fn):
     return time.perf_counter() - t
 
 
+def timed_cpu(fn):
+    """Wall and CPU time (all threads of this process) of one call."""
+    t, c = time.perf_counter(), time.process_time()
+    jax.block_until_ready(fn())
+    return time.perf_counter() - t, time.process_time() - c
+
+
 # ----------------------------------------------------------------- runners
 def solve_forward(mlp, x0s, n, dt, key):
     f = eqx.filter_jit(lambda m, x, k: sphnn.solve(system(m), x, n * dt, dt, key=k,
@@ -225,16 +232,28 @@ def main(argv=None):
             **{f"grad_{k}": v for k, v in grads.items()}}
     res["first_call_s"] = {name: timed(fn) for name, fn in runs.items()}  # compile + run
     times: dict[str, list[float]] = {name: [] for name in runs}
-    # Interleave the implementations round by round so that they see the same load.
+    cpu: dict[str, list[float]] = {name: [] for name in runs}
+    torch_rounds = []
+    # Interleave the implementations round by round, torchsde (in its own process)
+    # included, so that they all see the same load.
     for _ in range(rep):
         for name, fn in runs.items():
-            times[name].append(timed(fn))
-    res["times_s"] = times
+            w, c = timed_cpu(fn)
+            times[name].append(w)
+            cpu[name].append(c)
+        if not args.skip_torch:
+            torch_rounds.append(run_torch(mlp, P, n, dt, 1, os.cpu_count()))
+    res["times_s"], res["cpu_s"] = times, cpu
     best = {k: min(v) for k, v in times.items()}
     res["best_s"] = best
+    res["best_cpu_s"] = {k: min(v) for k, v in cpu.items()}
     res["loss_values"] = {k: float(v()[0]) for k, v in grads.items()}
-    if not args.skip_torch:
-        res["torchsde"] = run_torch(mlp, P, n, dt, rep, os.cpu_count())
+    if torch_rounds:
+        ok = [r for r in torch_rounds if "best_s" in r]
+        res["torchsde"] = dict(ok[-1], rounds_s=[r["best_s"] for r in ok],
+                               best_s=min(r["best_s"] for r in ok),
+                               best_cpu_s=min(r["best_cpu_s"] for r in ok)) if ok \
+            else torch_rounds[-1]
     res["memory"] = memory_figures(1000 if args.quick else 10_000)
     res["machine"]["loadavg_end"] = list(os.getloadavg())
     ratios = {
@@ -247,6 +266,8 @@ def main(argv=None):
     tq = res.get("torchsde", {})
     if "best_s" in tq:
         ratios["solve_vs_torchsde_grad"] = tq["best_s"] / best["grad_solve_checkpointed"]
+        ratios["solve_vs_torchsde_grad_cpu"] = (tq["best_cpu_s"]
+                                                / res["best_cpu_s"]["grad_solve_checkpointed"])
     res["speed_ratios"] = ratios  # > 1: sphnn faster
     print(json.dumps({"best_s": best, "ratios": ratios, "memory": res["memory"],
                       "torchsde": tq}, indent=1))
@@ -288,19 +309,22 @@ def rerun_forward(args):
 def markdown(res):
     b, r, m = res["best_s"], res["speed_ratios"], res["memory"]
     tq = res.get("torchsde", {})
-    rows = [
-        ("forward: `sphnn.solve`", b["forward_solve"]),
-        ("forward: hand-written `lax.scan`", b["forward_scan"]),
-        ("gradient: `sphnn.solve`, checkpointed adjoint (default)", b["grad_solve_checkpointed"]),
-        ("gradient: `sphnn.solve`, direct adjoint", b["grad_solve_direct"]),
-        ("gradient: hand-written `lax.scan` + `jax.grad`", b["grad_scan"]),
+    c = res.get("best_cpu_s", {})
+    names = [
+        ("forward: `sphnn.solve`", "forward_solve"),
+        ("forward: hand-written `lax.scan`", "forward_scan"),
+        ("gradient: `sphnn.solve`, checkpointed adjoint (default)", "grad_solve_checkpointed"),
+        ("gradient: `sphnn.solve`, direct adjoint", "grad_solve_direct"),
+        ("gradient: hand-written `lax.scan` + `jax.grad`", "grad_scan"),
         ("gradient: Diffrax, `RecursiveCheckpointAdjoint` + `VirtualBrownianTree`",
-         b["grad_diffrax_recursive_vbt"]),
+         "grad_diffrax_recursive_vbt"),
         ("gradient: Diffrax, `RecursiveCheckpointAdjoint` + Brownian path on the grid "
-         "(`LinearInterpolation`)", b["grad_diffrax_recursive_interp"]),
+         "(`LinearInterpolation`)", "grad_diffrax_recursive_interp"),
     ]
+    rows = [(name, b[k], c.get(k)) for name, k in names]
     if "best_s" in tq:
-        rows.append(("gradient: torchsde `sdeint(method='euler')` + autograd", tq["best_s"]))
+        rows.append(("gradient: torchsde `sdeint(method='euler')` + autograd", tq["best_s"],
+                     tq.get("best_cpu_s")))
     lines = [SECTION, "",
              f"`benchmarks/bench_solve.py`: 2-D MLP Hamiltonian, {res['paths']} paths × "
              f"{res['steps']} Euler–Maruyama steps, float32, {res['machine']['cores']} cores "
@@ -310,14 +334,17 @@ def markdown(res):
              f"{res['machine']['loadavg_end'][0]:.1f} at the end"
              + (f", forward rows rerun at load {res['machine']['forward_rerun_loadavg'][0]:.1f}"
                 if "forward_rerun_loadavg" in res["machine"] else "") + ".", "",
-             "| run | best time (s) |", "|---|---|"]
-    lines += [f"| {name} | {t:.3f} |" for name, t in rows]
+             "| run | best wall time (s) | best CPU time, all threads (s) |", "|---|---|---|"]
+    lines += [f"| {name} | {t:.3f} | " + (f"{ct:.3f}" if ct is not None else "–") + " |"
+              for name, t, ct in rows]
     lines += ["", "Ratios (> 1: sphnn faster): "
               f"forward solve / scan {r['solve_vs_scan_forward']:.2f}×; "
               f"gradient vs hand-written scan {r['solve_vs_scan_grad']:.2f}×, "
               f"vs Diffrax (its faster configuration) {r['solve_vs_diffrax_grad']:.2f}×"
-              + (f", vs torchsde {r['solve_vs_torchsde_grad']:.2f}×."
-                 if "solve_vs_torchsde_grad" in r else "."),
+              + (f", vs torchsde {r['solve_vs_torchsde_grad']:.2f}× (CPU time: "
+                 f"{r['solve_vs_torchsde_grad_cpu']:.2f}×; torchsde runs in its own process "
+                 "once per round, between our rows)."
+                 if "solve_vs_torchsde_grad_cpu" in r else "."),
               "",
               f"Memory over {m['steps']} steps (64 paths, final state only; XLA's compiled "
               f"temporaries + outputs): forward {m['forward_bytes'] / 1e6:.2f} MB, reverse "

@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 
 import sphnn
 from sphnn import nn
+from sphnn.checks import probe_state as _probe_state
 from sphnn.cli import app, error_message
 from sphnn.outputs import MARKER, OutputError, staged_dir
 from sphnn.resources import (
@@ -24,7 +25,6 @@ from sphnn.resources import (
     check_time_grid,
     estimate_run_memory,
 )
-from sphnn.structure import _probe_state
 from sphnn.systems import mass_spring
 from sphnn.systems.forcing import parse_forcing
 from sphnn.trajectory import Trajectory, TrajectoryFileError

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import sphnn
+from helpers import assert_mc_close, assert_mc_far, assert_order, coarsen, standard_error
 from sphnn import PHS, SimulationError, canonical_J
 from sphnn.calculus import generator
 from sphnn.schemes import SCHEMES, Gauss, Gauss2, Gauss3, Midpoint, get_scheme
@@ -91,8 +92,7 @@ def test_energy_defect_order_quartic(scheme, s):
         defects.append(float(jnp.max(jnp.abs(dH - sum(aux[k] for k in BALANCE)))))
     defects = np.array(defects)
     assert defects.min() > 1e-14  # above round-off: the fit measures the method
-    order = np.polyfit(np.log(hs), np.log(defects), 1)[0]
-    assert abs(order - (2 * s + 1)) < 0.3, (order, defects)
+    assert_order(hs, defects, 2 * s + 1, 0.3)
 
 
 @pytest.fixture(scope="module")
@@ -118,10 +118,9 @@ def test_midpoint_rotation_mean(rotation_midpoint):
     c, T = 0.8, 1.0
     q = np.asarray(traj.x[:, -1, 0])
     exact = np.exp(-c**2 * T / 2) * (x0[0] * np.cos(T) + x0[1] * np.sin(T))
-    se = q.std(ddof=1) / np.sqrt(q.size)
-    assert abs(q.mean() - exact) < 4 * se, (q.mean(), exact, se)
+    assert_mc_close(q, exact)
     # and not the noise-free rotation: the damping of the mean is resolved
-    assert abs(q.mean() - (x0[0] * np.cos(T) + x0[1] * np.sin(T))) > 4 * se
+    assert_mc_far(q, x0[0] * np.cos(T) + x0[1] * np.sin(T))
 
 
 @pytest.mark.parametrize("convention", ["stratonovich", "ito"])
@@ -143,11 +142,10 @@ def test_euler_maruyama_rotation_gains_energy_as_generator_predicts(convention):
     else:
         np.testing.assert_allclose(LH, 0.0, atol=1e-12)
     D = H[:, -1] - H[:, 0] - predicted
-    se = D.std(ddof=1) / np.sqrt(D.size)
-    assert abs(D.mean()) < 4 * se, (D.mean(), se)
+    assert_mc_close(D, 0.0)
     growth = H[:, -1] - H[:, 0]
     if convention == "ito":  # the Itô reading injects energy: E H_T = H_0 e^{c²T}
-        assert growth.mean() > 20 * growth.std(ddof=1) / np.sqrt(growth.size)
+        assert growth.mean() > 20 * standard_error(growth)
         np.testing.assert_allclose(growth.mean(), H[0, 0] * (np.exp(c**2) - 1), rtol=0.02)
 
 
@@ -175,14 +173,13 @@ def test_midpoint_strong_order_one_commutative_noise():
     errors, hs = [], []
     for m in (8, 16, 32, 64):
         h = 1.0 / m
-        coarse = dW.reshape(P, m, fine // m, 1).sum(2)
+        coarse = coarsen(dW, fine // m)
         x = jnp.broadcast_to(x0, (P, 2))
         for k in range(m):
             x = step(x, coarse[:, k], h)
         errors.append(float(jnp.mean(jnp.linalg.norm(x - exact, axis=1))))
         hs.append(h)
-    order = np.polyfit(np.log(hs), np.log(errors), 1)[0]
-    assert abs(order - 1.0) < 0.2, (order, errors)
+    assert_order(hs, errors, 1.0, 0.2)
 
 
 def test_non_convergence_names_step_time_and_path():
@@ -221,5 +218,4 @@ def test_deterministic_global_order_2s(scheme, s):
     ref = solve(ref_sch, 1 / 512)
     hs = [1 / 4, 1 / 8, 1 / 16] if s == 3 else [1 / 8, 1 / 16, 1 / 32]
     errs = [float(jnp.linalg.norm(solve(sch, h) - ref)) for h in hs]
-    order = np.polyfit(np.log(hs), np.log(errs), 1)[0]
-    assert abs(order - 2 * s) < 0.4, (order, errs)
+    assert_order(hs, errs, 2 * s, 0.4)

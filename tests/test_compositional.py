@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -147,6 +149,18 @@ def test_ported_checkpoint_round_trip(tmp_path):
     back = nn.load(tmp_path / "ck")
     x, u = jnp.array([0.2, -0.1]), jnp.array([0.5])
     np.testing.assert_allclose(back.drift(0.0, x, u), model.drift(0.0, x, u), atol=1e-12)
+    # the mechanical energy ½p²/m + ½kq² + V_θ(q): rebuilt from its checkpoint, and at
+    # initialisation (m = k = 1, V_θ small) close to the unit oscillator
+    mech = nn.PortedPHNN(2, width=8, energy="mechanical", R_mask=[[0, 0], [0, 1]],
+                         key=jax.random.key(12))
+    mech = eqx.tree_at(lambda m: m.core.H_net.L_stiff, mech, jnp.array([[2.0]]))
+    assert isinstance(mech.core.H_net, nn.MechanicalEnergy)
+    nn.save(tmp_path / "mech", mech)
+    back = nn.load(tmp_path / "mech")
+    np.testing.assert_allclose(back.drift(0.0, x, u), mech.drift(0.0, x, u), atol=1e-12)
+    assert float(back.core.H_net.stiffness()[0, 0]) == pytest.approx(4.0)
+    with pytest.raises(ValueError, match="energy='mechanical' needs"):
+        nn.PortedPHNN(2, energy="mechanical", coisotropic=True)
 
 
 def test_bad_port_and_excitation_inputs():
@@ -185,7 +199,56 @@ def test_cli_train_with_inputs_from_a_csv(tmp_path):
     assert res.exit_code == 0, res.output
     model = nn.load(out)
     assert isinstance(model, nn.PortedPHNN) and model.as_system().input_dim == 1
+    # train's and evaluate's rollouts are driven by the test trajectories' recorded inputs
+    import json
+
+    assert json.loads((out / "metrics.json").read_text())["inputs"] == "recorded"
+    ev = CliRunner().invoke(app, ["evaluate", str(out)])
+    assert ev.exit_code == 0 and "recorded" in ev.output, ev.output
     bad = CliRunner().invoke(app, ["train", "--data", str(csv), "--ignore-columns", "force",
                                    "--inputs", "default", "--steps", "5", "--out",
                                    str(tmp_path / "bad")])
     assert bad.exit_code != 0 and "--inputs needs recorded inputs" in bad.output
+
+
+class _Known(eqx.Module):
+    """A 'learned' model that is the true part: evaluate's numbers must be exact."""
+
+    system: sphnn.PHS
+
+    has_inputs = property(lambda self: True)
+    input_dim = property(lambda self: 1)
+    is_stochastic = property(lambda self: self.system.is_stochastic)
+    state_dim = property(lambda self: 2)
+
+    def as_system(self):
+        return self.system
+
+    def drift(self, t, x, u=None):
+        return self.system.drift(t, x, jnp.zeros(1) if u is None else u)
+
+    def diffusion(self, t, x):
+        return self.system.diffusion(t, x)
+
+
+def test_evaluate_drives_ported_models_with_the_recorded_inputs():
+    test = nn.generate(oscillator(sigma=0.0), 3, 4.0, 0.1, key=jax.random.key(14),
+                       excitation=nn.Steps(amplitude=1.0, hold=0.3))
+    # the replay holds u_k over [t_k, t_k+1): the data of a ZOH input again
+    x = nn.excitation.replay(oscillator(sigma=0.0), test.u, test.x[:, 0], 0.0, 0.1)
+    np.testing.assert_allclose(np.asarray(x), np.asarray(test.x), atol=1e-8)
+    with pytest.raises(ValueError, match="recorded inputs must have shape"):
+        nn.excitation.replay(oscillator(sigma=0.0), test.u[:2], test.x[:, 0], 0.0, 0.1)
+    exact = _Known(oscillator(sigma=0.0))
+    m = nn.evaluate(exact, test, oscillator(sigma=0.0))
+    assert m["inputs"] == "recorded"
+    assert m["state_mse"] < 1e-14 and m["drift"]["rel_error"] < 1e-12
+    unforced = nn.evaluate(exact, dataclasses.replace(test, u=None))
+    assert unforced["inputs"] == "none" and unforced["state_mse"] > 1e-3
+    # stochastic: per (initial state, input) group, against the true part driven alike
+    noisy = oscillator()
+    test = nn.generate(noisy, 2, 2.0, 0.1, key=jax.random.key(15),
+                       excitation=nn.Steps(amplitude=2.0, hold=0.5))
+    m = nn.evaluate(_Known(noisy), test, noisy, paths_per_state=300)
+    assert m["law"]["n_states"] == 2 and m["law"]["mean_rel_error"] < 0.1, m["law"]
+    # (a learned PortedPHNN through train and evaluate: test_cli_train_with_inputs_from_a_csv)

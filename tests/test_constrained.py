@@ -9,6 +9,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import solve_continuous_lyapunov
 
 import sphnn
+from helpers import assert_mc_close
 from sphnn import DiracStructure
 from sphnn.constrained import ConstrainedPHS, ConstrainedSystemError
 from sphnn.schemes.constrained import constrained_scheme
@@ -108,9 +109,8 @@ def test_rc_ladder_equipartition():
     tr = sphnn.simulate(sys, jnp.zeros(N), 20.0, 0.2, key=jax.random.key(3), n_paths=P,
                         scheme="constrained_midpoint", save_every=100)
     E = 0.5 * np.asarray(tr.x[:, -1]) ** 2  # energy per capacitor, relaxed from x = 0
-    se = E.std(0, ddof=1) / np.sqrt(P)
-    assert np.all(np.abs(E.mean(0) - kB * T / 2) < 4.5 * se)
-    assert abs(E.mean() - kB * T / 2) < 4 * E.std(ddof=1) / np.sqrt(P * N)
+    assert_mc_close(E, kB * T / 2, z=4.5, axis=0)  # each capacitor
+    assert_mc_close(E, kB * T / 2)  # all of them
 
 
 def test_implicit_dirac_closure_is_simulated_with_its_constraint():

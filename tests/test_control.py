@@ -12,6 +12,7 @@ from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov, solve_
 from typer.testing import CliRunner
 
 import sphnn
+from helpers import assert_mc_close
 from sphnn import control, systems
 from sphnn.cli import app
 from sphnn.control.sampled import sampling_energy
@@ -74,9 +75,8 @@ def test_damping_injection_stationary_energy_matches_the_lyapunov_equation():
     sol = sphnn.solve(sys, jnp.zeros(2), 30.0, dt, key=jax.random.key(3), n_paths=P,
                       control=ctrl, save_every=200, keep_increments=False)
     H = np.asarray(jax.vmap(jax.vmap(sys.hamiltonian))(sol.x))[:, np.asarray(sol.t) >= 10]
-    mc, se = H.mean(), H.mean(1).std(ddof=1) / np.sqrt(P)
-    assert abs(mc - EH_em) < 3.5 * se, (mc, se, EH_em)
-    assert abs(mc - EH_exact) < 3.5 * se + bias, (mc, se, EH_exact)
+    _, se = assert_mc_close(H.mean(1), EH_em, z=3.5)  # one sample per path
+    assert_mc_close(H.mean(1), EH_exact, z=3.5, bias=bias)
     assert se / EH_exact < 0.02  # the test can tell a 7 % error
 
 
@@ -243,12 +243,31 @@ def test_cmaes_tuning_reduces_the_expected_cost():
     assert len(hist["wall_s"]) == 6 and all(np.diff(hist["wall_s"]) >= 0)
 
 
-@pytest.mark.slow
 def test_gradient_tuning_through_solve_reduces_the_expected_cost():
     cost, ctrl = _small_cost(), _timid_start()
     f0 = float(cost(ctrl))
     best_g, hist_g = tune_gradient(cost, ctrl, lambda c: c.theta, steps=5, learning_rate=0.4)
-    assert hist_g["best"][-1] < 0.92 * f0
+    assert hist_g["best"][-1] < 0.92 * f0  # the optimum is 0.892 f0
+    assert hist_g["best"][0] == pytest.approx(f0, rel=1e-12)
+
+
+def test_cmaes_tunes_a_small_networks_weights_with_the_target_kept_at_rest():
+    from sphnn.control.tuning import network_feedback, network_weights
+
+    cost, base = _small_cost(), _timid_start()
+    net = network_feedback(base, 2, 1, key=jax.random.key(5), width=4)
+    zero, xs = jnp.zeros(2), _states(2, 8)
+    # the output layer starts at zero: the network controller is the design itself
+    np.testing.assert_array_equal(jax.vmap(lambda x: net(0.0, x))(xs),
+                                  jax.vmap(lambda x: base(0.0, x))(xs))
+    assert sum(a.size for a in network_weights(net)) == 3 * 4 + 5 * 1
+    best, hist = tune_cmaes(cost, net, network_weights, key=jax.random.key(6), generations=6,
+                            population=8, std_init=0.3)
+    f0 = hist["best"][0]  # = the design's cost (the network starts at zero)
+    assert hist["best"][-1] < 0.95 * f0, (hist["best"][-1], f0)
+    np.testing.assert_array_equal(best(0.0, zero), base(0.0, zero))  # x* stays a rest point
+    with pytest.raises(ValueError, match="x_scale"):
+        network_feedback(base, 2, 1, key=jax.random.key(0), x_scale=jnp.array([1.0, 0.0]))
 
 
 # ------------------------------------------------------- neural controller
@@ -273,6 +292,22 @@ def test_neural_lyapunov_is_positive_definite_by_construction():
     assert float(kappa.min()) >= 0 and float(kappa.max()) <= 2.0
     with pytest.raises(ValueError, match="positive definite"):
         NeuralLyapunov(-jnp.eye(2), key=jax.random.key(0))
+
+
+def test_neural_compensation_gain_training_cuts_the_decrease_violation():
+    # the cheap version: V = zᵀP₀z certifies, only the gain κ_θ of μ_θ learns
+    from sphnn.control.neural import train_gradient_field
+
+    sys, ctrl = _neural()
+    trained, hist = train_gradient_field(ctrl, [sys], (-jnp.ones(2), jnp.ones(2)),
+                                         key=jax.random.key(2), c=3.0, steps=30, batch=128,
+                                         learning_rate=3e-2, train_V=False)
+    # the history's first entry is the untrained controller's (step 0, before its update);
+    # each entry is on a fresh batch of 128 states. Measured: violated at 98 % → 30 %.
+    frac, loss = hist["violation_fraction"], hist["loss"]
+    assert hist["step"][0] == 0 and frac[0] > 0.9 and frac[-1] < 0.45, frac
+    assert loss[-1] < 0.5 * loss[0], loss
+    assert eqx.tree_equal(trained.V, ctrl.V)  # V is kept
 
 
 @pytest.mark.slow
@@ -312,3 +347,14 @@ def test_cli_control_writes_config_metrics_and_figures(tmp_path):
     refused = runner.invoke(app, ["control", "ball_and_beam", "--controller", "ida",
                                   "--out", str(tmp_path / "ida")])
     assert refused.exit_code == 2 and "matching condition" in refused.output
+
+
+def test_damping_injection_is_refused_where_h_has_no_minimum_at_the_target():
+    from sphnn.control.run import build_controller
+
+    # gravity makes the ball-and-beam's H indefinite at the upright target
+    with pytest.raises(ValueError, match=r"no strict minimum.*smallest eigenvalue"):
+        build_controller("ball_and_beam", "damping", {}, 0.0, {}, key=jax.random.key(0))
+    ctrl, V, x_star, _ = build_controller("mass_spring", "damping", {}, 0.1, {},
+                                          key=jax.random.key(0))
+    assert float(V(x_star)) == pytest.approx(0.0, abs=1e-12)

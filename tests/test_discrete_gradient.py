@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import sphnn
+from helpers import assert_order
 from sphnn.schemes import DiscreteGradient, get_scheme
 from sphnn.schemes.discrete_gradient import discrete_gradient
 from sphnn.systems import duffing, stochastic_rotation
@@ -31,7 +32,7 @@ def test_discrete_gradient_identities():
     # consistency: ∇̄H(x, x') → ∇H(x) as x' → x, including x' = x exactly (guarded)
     x = jnp.array([[0.7, -0.2]] * 3)
     eps = jnp.array([1e-3, 1e-6, 0.0])
-    g = dg(x, x + eps[:, None] * jnp.array([1.0, 2.0]))
+    g = dg(x, x + eps[:, None] * jnp.array([[1.0, 2.0]]))
     assert np.isfinite(np.asarray(g)).all()
     np.testing.assert_allclose(g, jax.vmap(jax.grad(duffing_H))(x),
                                atol=10 * float(eps[0]) + 1e-14)
@@ -73,8 +74,7 @@ def test_discrete_gradient_converges_with_order_two():
     errs, hs = [], [1 / 8, 1 / 16, 1 / 32]
     for h in hs:
         errs.append(float(jnp.linalg.norm(solve(dg, h) - ref)))
-    order = np.polyfit(np.log(hs), np.log(errs), 1)[0]
-    assert abs(order - 2.0) < 0.2, (order, errs)
+    assert_order(hs, errs, 2.0, 0.2)
 
 
 def test_discrete_gradient_conserves_rotation_energy():

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import sphnn
+from helpers import assert_order_at_least, coarsen
 from sphnn import Ledger, energy_ledger
 from sphnn.energy import port_supply
 from sphnn.systems import mass_spring, stochastic_rotation
@@ -65,8 +66,7 @@ def _em_residuals(sys, x0, increments=None, P=1):
 def test_ledger_residual_shrinks_linearly_deterministic():
     sys = mass_spring(c=C, forcing="sin(3*t)")
     res = np.abs(_em_residuals(sys, X0)[:, 0])
-    order = np.polyfit(np.log(HS), np.log(res), 1)[0]
-    assert order > 0.9, (order, res)
+    assert_order_at_least(HS, res, 0.9)
 
 
 def test_ledger_residual_shrinks_linearly_in_mean_stochastic():
@@ -78,12 +78,11 @@ def test_ledger_residual_shrinks_linearly_in_mean_stochastic():
     incs = []
     for h in HS:
         m = round(T_STAR / h)
-        head = dW.reshape(P, m, fine // m, 1).sum(2)  # the same path on [0, t*]
+        head = coarsen(dW, fine // m)  # the same path on [0, t*]
         tail = jax.random.normal(key2, (P, N_STEPS - m, 1)) * jnp.sqrt(h)
         incs.append(jnp.concatenate([head, tail], axis=1))
     means = _em_residuals(SPRING, X0, increments=incs, P=P).mean(axis=1)
-    order = np.polyfit(np.log(HS), np.log(np.abs(means)), 1)[0]
-    assert order > 0.8, (order, means)
+    assert_order_at_least(HS, np.abs(means), 0.8)
 
 
 @pytest.mark.parametrize("scheme", ["midpoint", "discrete_gradient"])

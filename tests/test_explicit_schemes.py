@@ -22,6 +22,7 @@ import pytest
 from scipy.linalg import expm
 
 import sphnn
+from helpers import coarsen, fitted_order
 from sphnn.schemes import SCHEMES, EulerMaruyama, Heun, Milstein
 from sphnn.schemes.brownian import increments, truncation_bound
 from sphnn.systems import mass_spring, stochastic_rotation
@@ -35,12 +36,6 @@ def brownian(seed, paths, steps):
     return np.random.default_rng(seed).standard_normal((paths, steps, 1)) * np.sqrt(T / steps)
 
 
-def coarsen(dW, k):
-    """Sum ``k`` consecutive fine increments: the same path on a coarser grid."""
-    P, n, M = dW.shape
-    return dW.reshape(P, n // k, k, M).sum(2)
-
-
 def final_states(sys, x0, scheme, dW, steps):
     nf = dW.shape[1]
     tr = sphnn.simulate(sys, x0, T, T / steps, n_paths=dW.shape[0], scheme=scheme,
@@ -48,10 +43,6 @@ def final_states(sys, x0, scheme, dW, steps):
                         keep_increments=False)
     assert tr.x.shape == (dW.shape[0], 2, sys.state_dim)
     return np.asarray(tr.x[:, -1])
-
-
-def fitted_order(hs, errs):
-    return float(np.polyfit(np.log(hs), np.log(errs), 1)[0])
 
 
 def strong_order(sys, x0, scheme, dW, exact, steps):

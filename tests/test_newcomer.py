@@ -42,10 +42,12 @@ def test_defaults_are_in_one_place_and_consistent():
     assert inspect.signature(nn.fit).parameters["lr"].default == defaults.LR
     sto = nn.StochasticPHNN(2, width=4)
     loss = nn.default_loss(sto)
-    assert loss.name.startswith("dd-centred") and "λ=1" in loss.name
+    assert loss.name == "ekf(substeps=1, jacobian=start, frozen)"
+    assert defaults.STOCHASTIC_LOSS == "ekf" and defaults.STOCHASTIC_STEPS == 4000
     assert nn.default_loss(nn.PHNN(2, width=4)) is nn.qp_loss
     text = " ".join(runner.invoke(app, ["train", "--help"]).output.split())
-    assert "lr 3e-3" in text and "--no-centred" in text and "centred" in text
+    assert "lr 3e-3" in text and "--no-centred" in text and "EKF transition likelihood" in text
+    assert "--loss dd" in text  # the paper's loss stays available by name
 
 
 def test_noise_is_named_for_deterministic_models_and_the_bias_in_numbers(noisy_pendulum):
@@ -329,3 +331,59 @@ def test_verdicts_name_flagged_steps_and_when(tmp_path):
     flagged = np.flatnonzero(np.asarray(s["lo"]) - np.asarray(s["allowance"]) > 0)
     kw = int(re.search(r"the worst of these steps is (\d+)", disc.verdict).group(1))
     assert kw in flagged
+
+
+def _actuated_oscillator(gain: float = 0.6) -> sphnn.PHS:
+    """A damped oscillator whose input acts on p with an unknown gain: G = [0; gain]."""
+    return sphnn.PHS(lambda x: 0.5 * x[0] ** 2 + 0.5 * x[1] ** 2, sphnn.canonical_J(1),
+                     R=jnp.diag(jnp.array([0.0, 0.3])), G=jnp.array([[0.0], [gain]]),
+                     name="actuated")
+
+
+def test_partly_known_port_learns_the_rest_and_keeps_the_known_part(tmp_path):
+    data = nn.generate(_actuated_oscillator(0.6), 16, 10.0, 0.1, key=jax.random.key(2),
+                       excitation=nn.FilteredNoise(std=1.0, tau=1.0))
+    # known: the input acts on p only (G[0] = 0); learned: its gain, started at 1
+    model = nn.PortedPHNN(2, G="default", G_mask=[[0], [1]], stochastic=False, width=16,
+                          key=jax.random.key(3))
+    grads = eqx.filter_grad(lambda m: nn.qp_loss(m, nn.make_batch(data,
+                                                                  *nn.sample_indices(data))))(
+        model)
+    assert float(grads.G_param[0, 0]) == 0.0 and float(grads.G_param[1, 0]) != 0.0
+    res = nn.fit(model, data, nn.qp_loss, steps=600, batch_size=512, lr=1e-2, progress=False)
+    G = np.asarray(res.model.G_matrix())[:, 0]
+    assert G[0] == 0.0 and abs(G[1] / 0.6 - 1) < 0.05, G
+    nn.save(tmp_path / "ck", res.model)
+    back = nn.load(tmp_path / "ck")
+    np.testing.assert_array_equal(np.asarray(back.G_matrix()), np.asarray(res.model.G_matrix()))
+    # a stated sparsity pattern of a learned port: zeros outside the mask
+    sparse = nn.PortedPHNN(4, G="learned", input_dim=2, G_mask=[[0, 0], [0, 0], [1, 0], [0, 1]],
+                           stochastic=False, width=4)
+    np.testing.assert_array_equal(np.asarray(sparse.G_matrix()),
+                                  [[0, 0], [0, 0], [1, 0], [0, 1]])
+    with pytest.raises(ValueError, match=r"G_mask must be a 0/1 pattern of shape \(2, 1\)"):
+        nn.PortedPHNN(2, G_mask=[[0, 1], [1, 1]], stochastic=False, width=4)
+
+
+def test_partly_known_port_from_the_cli(tmp_path):
+    data = nn.generate(_actuated_oscillator(0.6), 4, 3.0, 0.1, key=jax.random.key(4),
+                       excitation="steps")
+    rows = ["trajectory,t,q,p,u"]
+    for j in range(data.n_traj):
+        rows += [f"{j},{t:.2f},{x[0]:.8f},{x[1]:.8f},{u[0]:.8f}" for t, x, u in
+                 zip(np.asarray(data.t[j]), np.asarray(data.x[j]), np.asarray(data.u[j]),
+                     strict=True)]
+    (tmp_path / "act.csv").write_text("\n".join(rows) + "\n")
+    base = ["train", "--data", str(tmp_path / "act.csv"), "--inputs", "default", "--steps", "5",
+            "--width", "8", "--out"]
+    res = runner.invoke(app, base + [str(tmp_path / "run"), "--port-mask", "[[0], [1]]"])
+    assert res.exit_code == 0, res.output
+    model = nn.load(tmp_path / "run")
+    assert model.config()["G_mask"] == [[0.0], [1.0]]
+    G = np.asarray(model.G_matrix())[:, 0]
+    assert G[0] == 0.0 and G[1] != 1.0  # the known zero kept, the gain trained
+    res = runner.invoke(app, base + [str(tmp_path / "bad"), "--port-mask", "[[2], [1]]"])
+    assert res.exit_code != 0 and "G_mask must be a 0/1 pattern" in " ".join(res.output.split())
+    res = runner.invoke(app, ["train", "--data", str(tmp_path / "act.csv"), "--port-mask",
+                              "[[0], [1]]", "--out", str(tmp_path / "bad2")])
+    assert res.exit_code != 0 and "--port-mask needs --inputs" in res.output

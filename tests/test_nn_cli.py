@@ -13,6 +13,7 @@ from sphnn.cli import app
 runner = CliRunner()
 
 
+@pytest.mark.slow  # CI covers train → evaluate from the CLI in test_tutorial and test_compositional
 def test_train_then_evaluate_and_load(tmp_path):
     out = tmp_path / "run"
     res = runner.invoke(app, ["train", "--system", "mass_spring", "--set", "c=0.3",
@@ -76,6 +77,7 @@ def test_train_help_shows_data_defaults():
     assert "--n-traj" in res.output and "--t1" in res.output
 
 
+@pytest.mark.slow  # the paper's dd loss from the CLI; CI trains the default (ekf) in test_tutorial
 def test_sphnn_training_from_cli_reports_sigma(tmp_path):
     out = tmp_path / "s"
     res = runner.invoke(app, ["train", "--system", "mass_spring", "--set", "sigma=0.2",

@@ -10,7 +10,7 @@ import pytest
 
 import sphnn
 from sphnn import PHS, PassivityReport, canonical_J, check_passivity
-from sphnn.energy import check_passivity_file
+from sphnn.saved import check_passivity_file
 from sphnn.systems import mass_spring, stochastic_rotation
 
 X0 = jnp.array([1.0, 0.5])

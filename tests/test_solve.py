@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import sphnn
+from helpers import assert_order
 from sphnn import nn
 from sphnn.systems import mass_spring
 
@@ -193,8 +194,7 @@ def test_rk4_scheme_order_and_refusal():
         x = sphnn.solve(sys, jnp.array([1.0, 0.0]), 4.0, h, scheme="rk4").x[0, -1]
         ref = sphnn.solve(sys, jnp.array([1.0, 0.0]), 4.0, h / 8, scheme="rk4").x[0, -1]
         errs.append(float(jnp.linalg.norm(x - ref)))
-    order = np.polyfit(np.log([0.2, 0.1, 0.05]), np.log(errs), 1)[0]
-    assert abs(order - 4.0) < 0.3, order
+    assert_order([0.2, 0.1, 0.05], errs, 4.0, 0.3)
     with pytest.raises(ValueError, match="'rk4' is an ODE method"):
         sphnn.solve(mass_spring(sigma=0.1), jnp.array([1.0, 0.0]), 1.0, 0.1, scheme="rk4",
                     key=jax.random.key(0))

@@ -62,7 +62,7 @@ def test_drivers_stack_columns():
                     structure_noise=0.3, control_noise=0.1)
     x, u, dW = jnp.array([1.0, 2.0]), jnp.array([4.0]), jnp.array([0.1, -0.2, 0.3])
     V = sys.structure_field(x)
-    B = jnp.concatenate([0.3 * V[:, None], 0.1 * G * u, S], axis=1)
+    B = jnp.concatenate([0.3 * V[:, None], 0.1 * G * u[None, :], S], axis=1)
     np.testing.assert_allclose(sys.diffusion(0.0, x, u), B)
     np.testing.assert_allclose(sys.noise_increment(0.0, x, dW, u), B @ dW, rtol=1e-14)
     assert sys.noise_dim == 3
@@ -132,11 +132,13 @@ def test_hamiltonian_non_scalar():
         sphnn.PHS(lambda x: x**2, J2)
 
 
+@pytest.mark.unchecked  # the library's own message, which a type check pre-empts
 def test_hamiltonian_not_callable():
     with pytest.raises(ValueError, match="hamiltonian must be a callable"):
         sphnn.PHS(jnp.ones(2), J2)
 
 
+@pytest.mark.unchecked  # the library's own message, which a type check pre-empts
 def test_bad_convention():
     with pytest.raises(ValueError, match="convention must be 'ito' or 'stratonovich', got 'strat'"):
         sphnn.PHS(quad, J2, noise=jnp.ones((2, 1)), convention="strat")

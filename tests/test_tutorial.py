@@ -3,9 +3,9 @@
 
 The default test is the small version (``SPHNN_TUTORIAL_FAST=1``: fewer paths,
 30 training steps); ``pytest -m slow tests/test_tutorial.py`` runs it as
-written and checks what the tutorial claims: σ_p within 10 % and the drift
-within 10 % relative RMS (the issue asked 5 %; measured 6–8 %, see the
-tutorial) with the CLI defaults, and ``--loss nll`` training to the end.
+written and checks what the issue asks and the tutorial claims: σ_p within
+10 % and the drift within 5 % relative RMS with the CLI defaults (the EKF
+transition likelihood, 4000 steps), and ``--loss nll`` training to the end.
 """
 
 import json
@@ -59,6 +59,8 @@ def test_tutorial_runs(tmp_path, monkeypatch):
     truth = json.loads((tmp_path / "truth.json").read_text())
     assert truth["law"]["truth"] == "system" and "drift" in truth and "sigma" in truth
     assert "completed 30 steps" in " ".join(" ".join(outputs).split())
+    run = json.loads((tmp_path / "run" / "config.json").read_text())["run"]
+    assert run["loss"] == "ekf" and run["loss_name"].startswith("ekf(substeps=1")
     check_evaluate(tmp_path)
 
 
@@ -91,6 +93,8 @@ def check_evaluate(tmp_path):
 def test_tutorial_full_numbers(tmp_path, monkeypatch):
     ns, outputs = run_tutorial(tmp_path, monkeypatch, fast=False)
     assert abs(ns["sigma_p"] / 0.3 - 1) < 0.10
-    assert ns["drift"]["rel_error"] < 0.10
+    assert ns["drift"]["rel_error"] < 0.05
+    run = json.loads((tmp_path / "run" / "config.json").read_text())["run"]
+    assert run["loss"] == "ekf" and run["steps"] == 4000
     nll = json.loads((tmp_path / "run-nll" / "metrics.json").read_text())
     assert nll["stopped"] == "completed"

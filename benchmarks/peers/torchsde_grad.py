@@ -11,7 +11,7 @@ of torchsde is slower for 1000 steps and not what its docs recommend for
 Euler). Variants: the default ``BrownianInterval`` and a plain per-step
 Brownian motion (torchsde's fastest setting; the interval runs only at small
 sizes, where it costs 40–50× more). Prints one JSON line with the best wall
-time over ``--repeats`` runs of the fastest variant.
+time (and CPU time, all threads) over ``--repeats`` runs of the fastest variant.
 """
 
 from __future__ import annotations
@@ -130,13 +130,15 @@ def main(argv=None):
         variants.append(("brownian_interval", False))
     for name, plain in variants:
         grad_once(sde, y0, 20 * args.dt, args.dt, plain)  # warm-up
-        times, loss = [], None
+        times, cpu, loss = [], [], None
         for _ in range(args.repeats):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             loss = grad_once(sde, y0, t1, args.dt, plain)
             times.append(time.perf_counter() - t)
-        out["variants"][name] = {"times": times, "loss": loss}
+            cpu.append(time.process_time() - c)
+        out["variants"][name] = {"times": times, "cpu_s": cpu, "loss": loss}
     out["best_s"] = min(min(v["times"]) for v in out["variants"].values())
+    out["best_cpu_s"] = min(min(v["cpu_s"]) for v in out["variants"].values())
     json.dump(out, sys.stdout)
     sys.stdout.write("\n")
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import jax
 
-__version__ = "0.1.0"
+from .version import __version__  # noqa: F401  (sphnn.__version__)
 
 
 def enable_x64(enabled: bool = True) -> None:

@@ -2,6 +2,8 @@
 
 Errors a user can fix (unknown system, parameter, scheme; a file that exists)
 are printed in one line with exit code 2, never as a traceback.
+
+One idea: the command line, each command a thin shell over a library call.
 """
 
 from __future__ import annotations
@@ -124,11 +126,11 @@ def parse_value(text: str):
     return text
 
 
-def parse_settings(settings: list[str] | None) -> dict:
+def parse_settings(settings: list[str] | None, *, flag: str = "--set") -> dict:
     params = {}
     for item in settings or []:
         if "=" not in item:
-            raise ValueError(f"--set expects k=v, got {item!r}")
+            raise ValueError(f"{flag} expects k=v, got {item!r}")
         k, v = item.split("=", 1)
         params[k.strip()] = parse_value(v)
     return params
@@ -205,8 +207,8 @@ def simulate(
     check_number("--dt", dt, low=0)
     get_scheme(scheme)  # fail on an unknown scheme before building anything
     params = check_settings(system, parse_settings(set_))
-    sys = registry.get(system, **params)
-    start = (_parse_state(x0, sys.state_dim) if x0 is not None
+    phs = registry.get(system, **params)
+    start = (_parse_state(x0, phs.state_dim) if x0 is not None
              else registry.initial_state(system, **params))
     n_steps = check_time_grid(0.0, t1, dt, dtype=jnp.zeros(()).dtype)
     if observe is not None:
@@ -214,8 +216,8 @@ def simulate(
 
         names = [v.strip() for v in observe.split(",") if v.strip()]
         chunk = chunking(paths, chunk_size)[0]
-        check_run_memory(sys, chunk, n_steps, save_every=save_every, scheme=scheme)
-        stats = run(sys, start, t1, dt, key=jax.random.key(seed), n_paths=paths, scheme=scheme,
+        check_run_memory(phs, chunk, n_steps, save_every=save_every, scheme=scheme)
+        stats = run(phs, start, t1, dt, key=jax.random.key(seed), n_paths=paths, scheme=scheme,
                     save_every=save_every, progress=console.is_terminal, meta={"seed": seed},
                     observe=names, chunk_size=chunk_size)
         if jax.process_index() == 0:
@@ -223,14 +225,14 @@ def simulate(
             out.print(f"wrote {out_file}: statistics of {', '.join(names)} over {paths} paths "
                       f"× {len(stats.t)} times ({scheme}, {jax.device_count()} device(s))")
         return
-    check_run_memory(sys, paths, n_steps, save_every=save_every, scheme=scheme)
-    traj = run(sys, start, t1, dt, key=jax.random.key(seed), n_paths=paths, scheme=scheme,
+    check_run_memory(phs, paths, n_steps, save_every=save_every, scheme=scheme)
+    traj = run(phs, start, t1, dt, key=jax.random.key(seed), n_paths=paths, scheme=scheme,
                save_every=save_every, progress=console.is_terminal, meta={"seed": seed})
     if out_file.suffix == ".csv":  # a table for `sphnn train --data` and other tools
         traj.to_csv(out_file, overwrite=force)
     else:
         traj.save(out_file, overwrite=force)
-    H = jax.vmap(jax.vmap(sys.hamiltonian))(traj.x)
+    H = jax.vmap(jax.vmap(phs.hamiltonian))(traj.x)
     out.print(f"wrote {out_file}: {traj.n_paths} paths × {traj.n_times} times × "
               f"{traj.state_dim} states ({scheme}); E[H] {float(H[:, 0].mean()):.6g} → "
               f"{float(H[:, -1].mean()):.6g}")
@@ -294,7 +296,7 @@ def demo(
 @user_errors
 def reproduce(
     name: str = typer.Argument(..., help="mass-spring, undamped, arm, duffing, passivity, agents"
-                               " or all"),
+                               ", control, compositional or all"),
     quick: bool = typer.Option(False, "--quick", help="the quick profile (all under 15 min)"),
     out_dir: Path = typer.Option(Path("runs"), "--out", help="output folder"),
     force: bool = typer.Option(False, "--force", help="replace existing experiment folders"),
@@ -302,7 +304,7 @@ def reproduce(
     set_: list[str] = typer.Option(None, "--set", help="override a setting k=v (repeatable)"),
     x64: bool = typer.Option(True, "--x64/--x32", help="float64 (default) or float32"),
     ray: bool = typer.Option(False, "--ray", help="run the experiments as parallel Ray jobs "
-                             "(the optional extra sphnn[ray]); same metrics as serially"),
+                             "(the optional extra sphnn\\[ray]); same metrics as serially"),
     distributed: bool = typer.Option(False, "--distributed", help="join a jax.distributed run "
                                      "(docs/scale_out.md); process 0 writes the reports"),
 ):
@@ -338,11 +340,22 @@ def passivity(
 ):
     """Check passivity of saved paths; prints a JSON verdict (system rebuilt from the meta)."""
     from . import enable_x64
-    from .energy import check_passivity_file
+    from .saved import check_passivity_file
 
     enable_x64(x64)
     report = check_passivity_file(file, kind=kind, confidence=confidence)
     print(report.to_json())
+
+def _names_help(kind: str) -> str:
+    """The canonical names of one table of `sphnn.nn.registry` for ``--help``."""
+    from .nn import registry
+
+    table = {"model": registry.MODELS, "loss": registry.LOSSES}.get(kind)
+    if table is None:
+        return registry.PARTS[kind].help()
+    offered = registry.TRAINABLE_MODELS if kind == "model" else registry.TRAIN_LOSSES
+    return table.help(offered, describe=True)
+
 
 def _train_help() -> str:
     from .nn.cli_commands import defaults_help
@@ -351,10 +364,12 @@ def _train_help() -> str:
     return ("Train a port-Hamiltonian network on data generated from a reference system "
             "(--system) or on your trajectories (--data .npz/.csv), evaluate it on test "
             "trajectories, and write OUT (checkpoint, history, metrics). Data defaults: "
-            + defaults_help() + ".\n\nUnset --loss, --lam, --batch-size and --lr take the "
-            "defaults of sphnn.nn.defaults: for --model stochastic-phnn the centred "
-            "drift-diffusion loss (λ = 1, unbiased ΣΣᵀ; the paper's loss is --no-centred "
-            "--lam 100) on batches of 4096, otherwise qp on batches of 256; lr 3e-3.\n\n"
+            + defaults_help() + ".\n\nUnset --loss, --steps, --lam, --batch-size and --lr "
+            "take the defaults of sphnn.nn.defaults: for --model stochastic-phnn the EKF "
+            "transition likelihood (ekf: unbiased drift and ΣΣᵀ at coarse sampling), 4000 steps "
+            "on batches of 4096; the paper's drift-diffusion loss is --loss dd (centred, λ = 1; "
+            "the paper's uncentred form is --loss dd --no-centred --lam 100); otherwise qp, "
+            "2000 steps on batches of 256; lr 3e-3.\n\n"
             "CSV layout (--data FILE.csv; .npz: arrays t (T,) or (N, T), x (N, T, n), "
             "optional dx, energy, u): " + CSV_LAYOUT)
 
@@ -365,13 +380,9 @@ def train(
     system: str = typer.Option(None, "--system", help="a name from `sphnn systems`"),
     set_: list[str] = typer.Option(None, "--set", help="system parameter k=v (repeatable)"),
     data: Path = typer.Option(None, "--data", help="your trajectories (.npz or .csv)"),
-    model: str = typer.Option("phnn", "--model",
-                              help="phnn, stochastic-phnn, mlp or hnn (sphnn: deprecated alias "
-                                   "of stochastic-phnn)"),
-    loss: str = typer.Option(None, "--loss", help="qp, dd (drift-diffusion), ver, rk4, nll, "
-                             "rollout, ekf (local-linearisation likelihood) or split "
-                             "(Strang-splitting likelihood) "
-                             "(default: dd for stochastic-phnn, else qp)"),
+    model: str = typer.Option("phnn", "--model", help=_names_help("model")),
+    loss: str = typer.Option(None, "--loss", help=_names_help("loss")
+                             + " (default: ekf for stochastic-phnn, else qp)"),
     time_column: str = typer.Option(None, "--time-column", help="CSV: the time column "
                                     "(default: t or time)"),
     trajectory_column: str = typer.Option(None, "--trajectory-column",
@@ -385,7 +396,8 @@ def train(
     ignore_columns: str = typer.Option(None, "--ignore-columns",
                                        help="CSV: columns to skip (others not recognised are "
                                             "refused)"),
-    steps: int = typer.Option(2000, "--steps", help="optimiser steps"),
+    steps: int = typer.Option(None, "--steps", help="optimiser steps (default: 4000 for "
+                              "stochastic-phnn, else 2000)"),
     seed: int = typer.Option(0, "--seed", help="seed for data, initialisation and batches"),
     out_dir: Path = typer.Option(..., "--out", help="output folder"),
     n_traj: int = typer.Option(None, "--n-traj", help="training+validation trajectories"),
@@ -420,6 +432,39 @@ def train(
     inputs: str = typer.Option(None, "--inputs", help="learn a part with an input port from "
                                "the recorded inputs u: default (G = [0; I]), learned, or a JSON "
                                "matrix G; with --system the data are multisine-excited"),
+    port_mask: str = typer.Option(None, "--port-mask", help="with --inputs: a JSON 0/1 matrix "
+                                  "of the learned entries of G, the others known from --inputs "
+                                  "(e.g. --inputs default --port-mask '[[0], [1]]')"),
+    forcing: bool = typer.Option(None, "--forcing/--no-forcing",
+                                 help="learn an external force F(t) on the momenta (default: "
+                                      "on for a --system with a forcing, off for --data)"),
+    forcing_width: int = typer.Option(None, "--forcing-width",
+                                      help="phnn: hidden width of the force network (32)"),
+    depth: int = typer.Option(2, "--depth", help="hidden layers of the networks"),
+    activation: str = typer.Option(None, "--activation",
+                                   help="tanh (default), softplus, sin or silu (smooth only)"),
+    damping: str = typer.Option(None, "--damping", help="phnn: the damping N: "
+                                + _names_help("damping") + " or none (default dissipative)"),
+    init_damping: float = typer.Option(None, "--init-damping",
+                                       help="initial damping scale (0.1)"),
+    structure: str = typer.Option(None, "--structure", help="stochastic-phnn: J "
+                                  + _names_help("structure") + " (default canonical)"),
+    diffusion: str = typer.Option(None, "--diffusion", help="stochastic-phnn: Σ "
+                                  + _names_help("noise") + " (default diagonal)"),
+    noise_dim: int = typer.Option(None, "--noise-dim",
+                                  help="stochastic-phnn with --diffusion full: noise columns"),
+    state_noise: bool = typer.Option(None, "--state-noise/--constant-noise",
+                                     help="stochastic-phnn: Σ(x) a network of x, or constant"),
+    convention: str = typer.Option(None, "--convention", help="stochastic-phnn: read Σ in the "
+                                   "ito or stratonovich sense (default ito; stratonovich with "
+                                   "--coisotropic)"),
+    init_noise: float = typer.Option(None, "--init-noise", help="stochastic-phnn: initial Σ "
+                                     "scale (0.1)"),
+    period: float = typer.Option(None, "--period", help="ver: rollout window of L_VER "
+                                 "(default: one period of the system, 2π for --data)"),
+    loss_option: list[str] = typer.Option(None, "--loss-option", help="any option k=v of the "
+                                          "loss (repeatable), e.g. --loss rollout --loss-option "
+                                          "substeps=8, --loss ver --loss-option n_rollouts=8"),
 ):
     from .nn.cli_commands import metrics_rows
     from .nn.cli_commands import train as run_train
@@ -433,7 +478,13 @@ def train(
                                        ("--lr", lr, 0, True), ("--lam", lam, 0, False),
                                        ("--alpha", alpha, 0, False),
                                        ("--lam-e", lam_e, 0, False),
-                                       ("--mass", mass, 0, True)):
+                                       ("--mass", mass, 0, True),
+                                       ("--depth", depth, 0, False),
+                                       ("--forcing-width", forcing_width, 1, False),
+                                       ("--noise-dim", noise_dim, 1, False),
+                                       ("--init-noise", init_noise, 0, True),
+                                       ("--init-damping", init_damping, 0, True),
+                                       ("--period", period, 0, True)):
         check_number(option, value, low=low, strict=strict, integer=isinstance(value, int))
     settings = parse_settings(set_)
     if system is not None:
@@ -446,7 +497,13 @@ def train(
         batch_size=batch_size, lr=lr, width=width, lam=lam, alpha=alpha, lam_E=lam_e,
         centred=centred, coisotropic=coisotropic, dissipation=dissipation, separable=separable,
         kinetic=kinetic, mass=mass, x64=x64, overwrite=force, inputs=inputs,
-        progress=console.is_terminal, log=console.print,
+        port_mask=port_mask, progress=console.is_terminal, log=console.print,
+        depth=depth, forcing=forcing, period=period,
+        loss_options=parse_settings(loss_option, flag="--loss-option"),
+        options=dict(activation=activation, damping=damping, init_damping=init_damping,
+                     force_width=forcing_width, J=structure, diffusion=diffusion,
+                     noise_dim=noise_dim, state_dependent_noise=state_noise,
+                     convention=convention, init_noise=init_noise),
     )
     _metrics_table(f"test metrics ({out_dir})", metrics_rows(metrics))
 

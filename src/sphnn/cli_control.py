@@ -1,5 +1,5 @@
 # ruff: noqa: B008  (Typer declares options as defaults)
-"""``sphnn control``: a thin Typer shell over :func:`sphnn.control.run.run_control`."""
+"""``sphnn control``: a thin Typer shell over `sphnn.control.run.run_control`."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import typer
 
 
 def register(app: typer.Typer, user_errors, parse_settings, console, out) -> None:
-    """Add the ``control`` command to ``app`` (called by :mod:`sphnn.cli`)."""
+    """Add the ``control`` command to ``app`` (called by `sphnn.cli`)."""
 
     @app.command()
     @user_errors
@@ -22,7 +22,8 @@ def register(app: typer.Typer, user_errors, parse_settings, console, out) -> Non
         set_: list[str] = typer.Option(
             None, "--set", help="k=v (repeatable): a system parameter, or a controller "
                                 "setting (gain, k_d, q_star, q, r, rho, generations, "
-                                "population, train_paths, nn_steps, nn_c, spread, "
+                                "population, std_init, cmaes_r, train_paths, nn_steps, "
+                                "nn_c, spread, "
                                 "control_period)"),
         sigma: float = typer.Option(0.0, "--sigma", help="noise level (the system's sigma; "
                                     "ball_and_beam: also sigma_r unless --set gives it)"),

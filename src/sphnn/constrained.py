@@ -17,11 +17,11 @@ depends on ``x`` only. Two cases cover circuits and mechanisms:
 
 - **index 1**: the algebraic block ``M_λλ = (J − R)_λλ`` is invertible, so
   ``λ = −M_λλ⁻¹(M_λx ∇H + G_λ u + Σ_λ ξ)`` can be eliminated; the result is an
-  explicit SPHS (:meth:`ConstrainedPHS.reduce`). Nodal circuit equations
-  (node potentials and source currents as ``λ``) are of this kind.
+  explicit SPHS ([`ConstrainedPHS.reduce`][sphnn.constrained.ConstrainedPHS.reduce]). Nodal circuit
+  equations (node potentials and source currents as ``λ``) are of this kind.
 - **multipliers** ``ẋ = (J − R)∇H + G u + B λ``, ``0 = Bᵀ∇H``
-  (:meth:`ConstrainedPHS.with_multipliers`): storage elements tied by a
-  Kirchhoff law, a rigid link (``B = [0; ∇c(q)]`` for a holonomic constraint
+  ([`ConstrainedPHS.with_multipliers`][sphnn.constrained.ConstrainedPHS.with_multipliers]): storage
+  elements tied by a Kirchhoff law, a rigid link (``B = [0; ∇c(q)]`` for a holonomic constraint
   ``c(q) = 0``); ``M_λλ = 0`` and ``λ`` is fixed only by the hidden constraint
   (index 2).
 
@@ -29,18 +29,21 @@ Power balance: along solutions ``dH = ∇Hᵀ δx = zᵀ(J − R)z dt + zᵀG u 
 zᵀΣ ∘dW = (−zᵀRz + yᵀu) dt + zᵀΣ ∘dW`` (the algebraic rows contribute
 ``λᵀ·0``): the multipliers do no work, and the Stratonovich energy balance of
 Proposition 3.1 holds with the extended effort. The structure-preserving
-schemes of :mod:`sphnn.schemes.constrained` keep it exact per step for
+schemes of [`sphnn.schemes.constrained`][sphnn.schemes.constrained] keep it exact per step for
 quadratic ``H``.
 
 The noise is read in ``convention`` (additive noise: Itô and Stratonovich
 agree); state-dependent noise must be Stratonovich (the schemes are
 Stratonovich).
+
+One idea: the constrained (DAE) system and what its structure gives: multipliers, index,
+reduction, consistent states and checks.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, final
 
 import equinox as eqx
 import jax
@@ -48,7 +51,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .structure import PHS, _check_correlation, _evaluate, _is_constant, as_dense, matvec
+from .base import AbstractPHS
+from .checks import check_correlation
+from .operators import as_dense, evaluate, is_constant, matvec
+from .structure import PHS
 
 Matrix = Any
 
@@ -69,7 +75,8 @@ def _probe(n: int) -> Array:
     return 0.3 * jnp.asarray(np.random.default_rng(0).standard_normal(n))
 
 
-class ConstrainedPHS(eqx.Module):
+@final
+class ConstrainedPHS(AbstractPHS):
     """A port-Hamiltonian DAE ``[ẋ; 0] = (J − R) z + G u + Σ ξ``, ``z = (∇H(x), λ)``
     (see the module docstring; arXiv 2509.06674, Definition 3.2).
 
@@ -85,12 +92,12 @@ class ConstrainedPHS(eqx.Module):
     - ``correlation``: ``C`` with ``d⟨W^k, W^l⟩ = C_kl dt`` over the noise columns.
     - ``control``: default input ``u(t, x)``.
 
-    It offers what :func:`sphnn.simulate` and :func:`sphnn.energy_ledger` read
-    of a system (``state_dim``, ``noise_dim``, ``input_dim``, ``default_input``,
-    ``output``, ``grad_H``, …) and is integrated by the constrained collocation
-    schemes (``"constrained_midpoint"``, ``"constrained_gauss2"``,
+    It offers what [`sphnn.simulate`][sphnn.simulate.simulate] and
+    [`sphnn.energy_ledger`][sphnn.energy_ledger] read of a system (``state_dim``, ``noise_dim``,
+    ``input_dim``, ``default_input``, ``output``, ``grad_H``, …) and is integrated by the
+    constrained collocation schemes (``"constrained_midpoint"``, ``"constrained_gauss2"``,
     ``"constrained_gauss3"``). Asking it for an explicit drift raises
-    :class:`ConstrainedSystemError`.
+    [`ConstrainedSystemError`][sphnn.constrained.ConstrainedSystemError].
     """
 
     hamiltonian: Callable
@@ -144,7 +151,7 @@ class ConstrainedPHS(eqx.Module):
                 raise ValueError(f"state_dim={state_dim} but J has shape {N} and k = {k}")
         self.state_dim, self.multiplier_dim = n, k
         x = _probe(n)
-        Gx, Sx = _evaluate(self.G, x), _evaluate(self.noise, x)
+        Gx, Sx = evaluate(self.G, x), evaluate(self.noise, x)
         self.input_dim = 0 if Gx is None else int(jnp.shape(Gx)[1])
         self.base_noise_dim = 0 if Sx is None else int(jnp.shape(Sx)[1])
         if correlation is None:
@@ -155,13 +162,13 @@ class ConstrainedPHS(eqx.Module):
             if C.shape != (M, M):
                 raise ValueError(f"correlation must be ({M}, {M}) over the noise columns, "
                                  f"got shape {C.shape}")
-            _check_correlation(C)
+            check_correlation(C)
             self.correlation = C
         self.algebraic = "none"
         if k:
-            Mll = np.asarray(as_dense(_evaluate(self.J, x)))[n:, n:]
+            Mll = np.asarray(as_dense(evaluate(self.J, x)))[n:, n:]
             if self.R is not None:
-                Mll = Mll - np.asarray(as_dense(_evaluate(self.R, x)))[n:, n:]
+                Mll = Mll - np.asarray(as_dense(evaluate(self.R, x)))[n:, n:]
             sv = np.linalg.svd(Mll, compute_uv=False)
             self.algebraic = ("zero" if not np.any(Mll) else
                               "regular" if sv.min() > 1e-10 * max(1.0, sv.max()) else "singular")
@@ -179,7 +186,7 @@ class ConstrainedPHS(eqx.Module):
         ``B = [0; ∇c(q)]`` and ``0 = ∇cᵀ q̇``. The extended form has
         ``J_ext = [[J, B], [−Bᵀ, 0]]``, ``R_ext = diag(R, 0)``."""
         fields = dict(J=J, B=B, R=R, G=G, noise=noise)
-        if all(_is_constant(v) for v in fields.values()):
+        if all(is_constant(v) for v in fields.values()):
             Bm = jnp.asarray(B, float)
             n, k = Bm.shape
             return cls(hamiltonian, _extend_J(jnp.asarray(J, float), Bm),
@@ -189,7 +196,7 @@ class ConstrainedPHS(eqx.Module):
                        multiplier_dim=k, **kwargs)
         if state_dim is None:
             raise ValueError("a state-dependent field: pass state_dim")
-        k = int(jnp.shape(_evaluate(_field(B), _probe(int(state_dim))))[1])
+        k = int(jnp.shape(evaluate(_field(B), _probe(int(state_dim))))[1])
         return cls(hamiltonian, _Extended("J", _field(J), _field(B), k),
                    None if R is None else _Extended("R", _field(R), None, k),
                    None if G is None else _Extended("G", _field(G), None, k),
@@ -215,29 +222,10 @@ class ConstrainedPHS(eqx.Module):
 
     @property
     def has_state_dependent_noise(self) -> bool:
-        return not _is_constant(self.noise)
+        return not is_constant(self.noise)
 
     # --------------------------------------------------------- evaluations
-    def J_at(self, x):
-        return _evaluate(self.J, x)
-
-    def R_at(self, x):
-        return _evaluate(self.R, x)
-
-    def G_at(self, x):
-        return _evaluate(self.G, x)
-
-    def noise_at(self, x):
-        return _evaluate(self.noise, x)
-
-    def grad_H(self, x: Float[Array, " n"]) -> Float[Array, " n"]:
-        return jax.grad(self.hamiltonian)(x)
-
-    def default_input(self, t, x) -> Float[Array, " m"]:
-        if self.control is None:
-            return jnp.zeros((self.input_dim,), dtype=jnp.result_type(x))
-        return jnp.reshape(jnp.asarray(self.control(t, x), dtype=jnp.result_type(x)),
-                           (self.input_dim,))
+    # J_at, R_at, G_at, noise_at, grad_H, default_input: see AbstractPHS
 
     def operator(self, x) -> Float[Array, "N N"]:
         """``(J − R)(x)`` as a dense ``(n + k, n + k)`` matrix."""
@@ -382,7 +370,7 @@ class ConstrainedPHS(eqx.Module):
                 f"{self.name!r}: the algebraic block M_λλ is singular (index 2: the multipliers "
                 "are fixed only by a hidden constraint), so λ cannot be eliminated; simulate "
                 "the constrained form with a constrained scheme")
-        constant = all(_is_constant(F) for F in (self.J, self.R, self.G, self.noise))
+        constant = all(is_constant(F) for F in (self.J, self.R, self.G, self.noise))
         if self.input_dim:
             Gin, Gout, D = _reduced_ports(np.asarray(self.operator(x)),
                                           np.asarray(as_dense(self.G_at(x))), n)
@@ -465,7 +453,7 @@ class ConstrainedPHS(eqx.Module):
                 raise ValueError(f"R must be positive semi-definite: min eigenvalue {low:.3g}")
         for label, F in (("G", self.G), ("noise", self.noise)):
             if F is not None:
-                shape = jnp.shape(as_dense(_evaluate(F, x)))
+                shape = jnp.shape(as_dense(evaluate(F, x)))
                 if len(shape) != 2 or shape[0] != N:
                     raise ValueError(f"{label} must have {N} rows (n + k), got shape {shape}")
         if self.convention == "ito" and self.has_state_dependent_noise:
@@ -496,9 +484,9 @@ class _Extended(eqx.Module):
     k: int = eqx.field(static=True)
 
     def __call__(self, x):
-        F = None if self.F is None else jnp.asarray(as_dense(_evaluate(self.F, x)))
+        F = None if self.F is None else jnp.asarray(as_dense(evaluate(self.F, x)))
         if self.which == "J":
-            B = jnp.asarray(as_dense(_evaluate(self.B, x)))
+            B = jnp.asarray(as_dense(evaluate(self.B, x)))
             F = jnp.zeros((B.shape[0], B.shape[0])) if F is None else F
             return _extend_J(F, B)
         return _pad(F, self.k, square=self.which == "R")
@@ -516,15 +504,15 @@ def _reduced_ports(M, G, n):
 class _Reduced(eqx.Module):
     """A field of the reduced explicit system (index 1), as a function of ``x``."""
 
-    sys: ConstrainedPHS
+    system: ConstrainedPHS
     which: str = eqx.field(static=True)
 
     def __call__(self, x, xp=jnp):
-        sys, n = self.sys, self.sys.state_dim
-        M = xp.asarray(sys.operator(x))
+        system, n = self.system, self.system.state_dim
+        M = xp.asarray(system.operator(x))
         E = xp.linalg.solve(M[n:, n:].T, M[:n, n:].T).T  # M_xλ M_λλ⁻¹
         if self.which in ("J", "R"):
             S = M[:n, :n] - E @ M[n:, :n]
             return 0.5 * (S - S.T) if self.which == "J" else -0.5 * (S + S.T)
-        F = xp.asarray(as_dense(sys.G_at(x) if self.which == "G" else sys.noise_at(x)))
+        F = xp.asarray(as_dense(system.G_at(x) if self.which == "G" else system.noise_at(x)))
         return F[:n] - E @ F[n:]

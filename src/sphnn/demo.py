@@ -4,10 +4,10 @@ One pass through what sphnn does, on the stochastic damped oscillator
 ``dq = p dt``, ``dp = (−q − c p) dt + σ dW``:
 
 1. simulate many paths and compare the Monte Carlo ``E[H(X_t)]`` with its
-   exact value (second-moment ODE, :mod:`sphnn.moments`);
+   exact value (second-moment ODE, [`sphnn.moments`][sphnn.moments]);
 2. keep the energy ledger (stored = dissipated + supplied + injected +
    martingale + residual) and test strong, weak and mean-square passivity;
-3. learn a :class:`sphnn.nn.StochasticPHNN` (``R_θ = L Lᵀ``, diagonal ``Σ_θ``)
+3. learn a [`sphnn.nn.StochasticPHNN`][sphnn.nn.StochasticPHNN] (``R_θ = L Lᵀ``, diagonal ``Σ_θ``)
    from the paths with the drift–diffusion loss, compare its damping, noise and
    law with the truth, and test the learned model's passivity the same way;
 4. write figures, ``metrics.json``, ``report.md`` and ``index.html``.
@@ -59,11 +59,11 @@ def run_demo(out_dir, *, fast: bool = False, force: bool = False, seed: int = 0,
     start = time.perf_counter()
 
     # 1. simulate and compare E[H] with the exact second moments
-    sys = mass_spring(c=c, sigma=sigma)
+    system = mass_spring(c=c, sigma=sigma)
     x0 = jnp.array([1.0, 0.0])
-    traj = simulate(sys, x0, T, dt, key=jax.random.fold_in(key, 0), n_paths=cfg["paths"])
-    H = np.asarray(jax.vmap(jax.vmap(sys.hamiltonian))(traj.x))
-    ms, Ps = gaussian_moments(sys, x0, traj.t)
+    traj = simulate(system, x0, T, dt, key=jax.random.fold_in(key, 0), n_paths=cfg["paths"])
+    H = np.asarray(jax.vmap(jax.vmap(system.hamiltonian))(traj.x))
+    ms, Ps = gaussian_moments(system, x0, traj.t)
     exact = np.asarray(quadratic_expectation(jnp.eye(2), ms, Ps))
     se = H.std(0, ddof=1) / np.sqrt(cfg["paths"])
     t = np.asarray(traj.t)
@@ -72,13 +72,13 @@ def run_demo(out_dir, *, fast: bool = False, force: bool = False, seed: int = 0,
     z_max = max(abs(r["mc"] - r["exact"]) / r["se"] for r in rows if r["se"] > 0)
 
     # 2. energy ledger and passivity
-    ledger = energy_ledger(sys, traj)
+    ledger = energy_ledger(system, traj)
     balance = ledger.summary(-1)
-    verdicts = {k: check_passivity(sys, traj, kind=k, ledger=ledger)
+    verdicts = {k: check_passivity(system, traj, kind=k, ledger=ledger)
                 for k in ("strong", "weak", "msp")}
 
     # 3. learn a StochasticPHNN from noisy paths, compare with the truth
-    data = generate(sys, cfg["n_traj"], T, 0.05, key=jax.random.fold_in(key, 1),
+    data = generate(system, cfg["n_traj"], T, 0.05, key=jax.random.fold_in(key, 1),
                     x0=lambda k, n, d: jax.random.uniform(k, (n, d), minval=-1.5, maxval=1.5))
     train, val = data.split((0.8, 0.2), seed=seed)
     model = StochasticPHNN(2, width=cfg["width"], damping="constant", diffusion="diagonal",
@@ -91,7 +91,7 @@ def run_demo(out_dir, *, fast: bool = False, force: bool = False, seed: int = 0,
     sigma_hat = np.sqrt(np.clip(np.diag(np.asarray(learned.diffusion(0.0, x0) @
                                                    learned.diffusion(0.0, x0).T)), 0, None))
     states = np.asarray(traj.x).reshape(-1, 2)[::97]
-    f_true = np.asarray(jax.vmap(lambda z: sys.drift(0.0, z))(states))
+    f_true = np.asarray(jax.vmap(lambda z: system.drift(0.0, z))(states))
     f_hat = np.asarray(jax.vmap(lambda z: learned.drift(0.0, z))(states))
     drift_error = float(np.sqrt(np.mean((f_hat - f_true) ** 2) / np.mean(f_true**2)))
     learned_sys = learned.as_system()

@@ -1,10 +1,10 @@
 """Several hosts: one process per host, started with ``jax.distributed``.
 
-Each process calls :func:`initialize` (``jax.distributed.initialize`` with the
-coordinator's address, the number of processes and its own id) before any
+Each process calls [`initialize`][sphnn.distributed.initialize] (``jax.distributed.initialize`` with
+the coordinator's address, the number of processes and its own id) before any
 other JAX call; from then on ``jax.devices()`` lists the devices of every
-process, and :func:`sphnn.solve` / :func:`sphnn.simulate` split the paths over
-all of them: each process integrates its own share, and the streaming
+process, and [`sphnn.solve`][sphnn.solve.solve] / [`sphnn.simulate`][sphnn.simulate.simulate] split
+the paths over all of them: each process integrates its own share, and the streaming
 statistics (``observe=``) are reduced over every process, so each process
 holds the same (replicated) statistics, identical to a one-process run.
 
@@ -14,7 +14,7 @@ On a cluster, run one process per host with::
         sphnn simulate mass_spring --paths 1000000 --observe H --distributed ...
 
 (or call ``sphnn.distributed.initialize("host0:1234", 4, i)``). On one
-machine, :func:`launch` starts ``n`` such processes on the loopback address
+machine, [`launch`][sphnn.distributed.launch] starts ``n`` such processes on the loopback address
 (``python -m sphnn.distributed -n 2 -- sphnn simulate ... --distributed``).
 CPU processes exchange data over Gloo; GPU processes over NCCL.
 """

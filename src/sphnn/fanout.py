@@ -1,11 +1,11 @@
 """Fan-out of independent jobs (seeds, parameter sweeps, experiments).
 
-:func:`map_jobs` runs ``fn(item)`` for every item: as Ray tasks when Ray is
+[`map_jobs`][sphnn.fanout.map_jobs] runs ``fn(item)`` for every item: as Ray tasks when Ray is
 installed (the optional extra ``sphnn[ray]``; a local ``ray.init()`` unless a
 cluster is already connected), else one after another. Each job is a pure
 function of its item (its own ``jax.random`` key), so the results are the same
 either way, in the order of the items. Paths of *one* run are split over
-devices by :mod:`sphnn.sharding`, not here.
+devices by [`sphnn.sharding`][sphnn.sharding], not here.
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """File permissions of what sphnn writes: those of an ordinary ``open(path, "w")``.
 
-Atomic writes go through :func:`tempfile.mkstemp` / :func:`tempfile.mkdtemp`,
+Atomic writes go through `tempfile.mkstemp` / `tempfile.mkdtemp`,
 which create ``0600`` files and ``0700`` folders whatever the umask; a result
 renamed into place would keep them (others in the user's group could not read
-a shared run). :func:`honour_umask` gives the temporary the mode the umask
+a shared run). [`honour_umask`][sphnn.filemodes.honour_umask] gives the temporary the mode the umask
 allows (``0666 & ~umask`` for files, ``0777 & ~umask`` for folders) before
 the rename.
 """

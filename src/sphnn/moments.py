@@ -20,15 +20,15 @@ from jaxtyping import Array, Float
 from .structure import as_dense
 
 
-def linear_drift_matrix(sys, t: float = 0.0) -> Float[Array, "n n"]:
+def linear_drift_matrix(system, t: float = 0.0) -> Float[Array, "n n"]:
     """``A = ∂b/∂x`` of a system whose Itô drift is linear in x (dense; small n)."""
-    x = jnp.zeros(sys.state_dim)
-    return jax.jacfwd(lambda z: sys.drift(t, z, jnp.zeros(sys.input_dim)))(x)
+    x = jnp.zeros(system.state_dim)
+    return jax.jacfwd(lambda z: system.drift(t, z, jnp.zeros(system.input_dim)))(x)
 
 
-def _noise_covariance(sys) -> Float[Array, "n n"]:
-    S = as_dense(sys.diffusion(0.0, jnp.zeros(sys.state_dim)))
-    C = sys.correlation
+def _noise_covariance(system) -> Float[Array, "n n"]:
+    S = as_dense(system.diffusion(0.0, jnp.zeros(system.state_dim)))
+    C = system.correlation
     return S @ S.T if C is None else S @ C @ S.T
 
 
@@ -42,12 +42,12 @@ def discretise(A, SS, h):
 
 
 def gaussian_moments(
-    sys, x0: Float[Array, " n"], ts: Float[Array, " T"], P0: Float[Array, "n n"] | None = None
+    system, x0: Float[Array, " n"], ts: Float[Array, " T"], P0: Float[Array, "n n"] | None = None
 ) -> tuple[Float[Array, "T n"], Float[Array, "T n n"]]:
     """Exact mean ``(T, n)`` and covariance ``(T, n, n)`` at the (uniformly
     spaced) times ``ts`` of a linear, additively driven, unforced system."""
-    A = linear_drift_matrix(sys)
-    SS = _noise_covariance(sys)
+    A = linear_drift_matrix(system)
+    SS = _noise_covariance(system)
     ts = jnp.asarray(ts)
     Phi, Qd = discretise(A, SS, ts[1] - ts[0])
     P0 = jnp.zeros_like(A) if P0 is None else P0

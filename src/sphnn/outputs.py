@@ -7,14 +7,14 @@ by rename only when the run succeeded, so
 - a failing or interrupted run leaves the previous result untouched (and no
   temporary folder behind);
 - ``--force`` replaces only a folder that sphnn wrote itself (it carries the
-  marker :data:`MARKER`, or holds only names the command writes), never files
+  marker `MARKER`, or holds only names the command writes), never files
   the run did not write;
 - an output folder that contains one of the run's own inputs is refused before
   anything is read or written.
 
 A single output file (``sphnn simulate --out``) is checked by
-:func:`check_output_file` before the run and written atomically by
-:func:`sphnn.trajectory.save_npz`.
+[`check_output_file`][sphnn.outputs.check_output_file] before the run and written atomically by
+[`sphnn.trajectory.save_npz`][sphnn.trajectory.save_npz].
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def _owned(folder: Path, known: Iterable[str]) -> tuple[bool, list[str]]:
 def check_output_dir(out: str | os.PathLike, *, force: bool, inputs: Iterable = (),
                      known: Iterable[str] = (), option: str = "--out") -> Path:
     """Refuse an output folder that cannot be replaced safely (raises
-    :class:`OutputError` or ``FileExistsError`` naming ``option``)."""
+    [`OutputError`][sphnn.outputs.OutputError] or ``FileExistsError`` naming ``option``)."""
     out = Path(out)
     for item in inputs:
         if item is not None and _inside(Path(item), out):
@@ -131,8 +131,8 @@ def swap_in(work: Path, out: Path) -> None:
 
 def staged_output(out: str = "out", force: str = "force", inputs: tuple[str, ...] = (),
                   known: Iterable[str] = (), command: str = "sphnn"):
-    """Decorator form of :func:`staged_dir` for a function writing into the folder
-    given by its argument ``out``: the function runs on the temporary folder
+    """Decorator form of [`staged_dir`][sphnn.outputs.staged_dir] for a function writing into the
+    folder given by its argument ``out``: the function runs on the temporary folder
     (with ``force`` set, since that folder is empty) and ``Path`` values it
     returns that point into it are mapped to the final folder."""
 

@@ -3,23 +3,25 @@
 Every function writes a PNG (Agg backend: files, no screen; tight bounding
 box) and returns its path. What a newcomer reaches for first:
 
-- :func:`phase_portrait` ``(traj, path)``: sample paths and the mean path in
+- [`phase_portrait`][sphnn.plots.phase_portrait] ``(traj, path)``: sample paths and the mean path in
   two coordinates; ``phase_portrait(traj.part("pend1"), ...)`` is titled with
   the part's name;
-- :func:`ledger_plot` ``(ledger, path)``: the energy ledger of
-  :func:`sphnn.energy_ledger`, each cumulative term's mean over paths
+- [`ledger_plot`][sphnn.plots.ledger_plot] ``(ledger, path)``: the energy ledger of
+  [`sphnn.energy_ledger`][sphnn.energy_ledger], each cumulative term's mean over paths
   (stored = dissipated + supplied + injected + martingale + residual);
-- :func:`passivity_bands` ``(report, path)``: a
-  :class:`sphnn.PassivityReport`'s ``series``: the expected excess of stored
+- [`passivity_bands`][sphnn.plots.passivity_bands] ``(report, path)``: a
+  [`sphnn.PassivityReport`][sphnn.PassivityReport]'s ``series``: the expected excess of stored
   over supplied energy with its confidence band and the numerical allowance
   (weak, discrete), or the per-path excess (strong);
-- :func:`learned_vs_true` ``(t, true, learned, path)``: each state component
-  of two sets of paths over time, mean ± 2 standard deviations (a learned
+- [`learned_vs_true`][sphnn.plots.learned_vs_true] ``(t, true, learned, path)``: each state
+  component of two sets of paths over time, mean ± 2 standard deviations (a learned
   model against the truth or the data);
-- :func:`energy_vs_time`, :func:`states_vs_time`, :func:`curves_vs_time`,
-  :func:`training_curves` / :func:`loss_curves` (a :func:`sphnn.nn.fit`
-  history), :func:`sigma_comparison`, :func:`covariance_comparison`,
-  :func:`poincare_sections`, :func:`bars`.
+- [`energy_vs_time`][sphnn.plots.energy_vs_time], [`states_vs_time`][sphnn.plots.states_vs_time],
+  [`curves_vs_time`][sphnn.plots.curves_vs_time], [`training_curves`][sphnn.plots.training_curves] /
+  [`loss_curves`][sphnn.plots.loss_curves] (a [`sphnn.nn.fit`][sphnn.nn.fit] history),
+  [`sigma_comparison`][sphnn.plots.sigma_comparison],
+  [`covariance_comparison`][sphnn.plots.covariance_comparison],
+  [`poincare_sections`][sphnn.plots.poincare_sections], [`bars`][sphnn.plots.bars].
 """
 
 from __future__ import annotations
@@ -64,7 +66,7 @@ def _name(meta: dict) -> str:
 def ledger_plot(ledger, path, *, title: str | None = None, terms=None) -> Path:
     """The energy ledger's cumulative terms (mean over paths) against time:
     ``stored = dissipated + supplied + injected + martingale + residual``
-    (:func:`sphnn.energy_ledger`); ``terms`` selects some of them."""
+    ([`sphnn.energy_ledger`][sphnn.energy_ledger]); ``terms`` selects some of them."""
     t = np.asarray(ledger.t)
     terms = terms or ledger.TERMS
     styles = {"stored": dict(color="k", lw=2.0), "residual": dict(color="0.5", ls=":")}
@@ -257,7 +259,7 @@ def loss_curves(histories: dict, path, *, floors: dict | None = None, styles: di
                 title: str = "training curves", ylabel: str = "loss") -> Path:
     """Training (solid) and validation (dashed) loss per model on a log axis;
     ``histories[label]`` has ``step``, ``train_loss``, ``val_loss`` (as
-    :func:`sphnn.nn.fit` returns); ``styles[label]`` may give ``color`` and
+    [`sphnn.nn.fit`][sphnn.nn.fit] returns); ``styles[label]`` may give ``color`` and
     ``marker``; ``floors[text] = value`` draws dotted reference levels."""
     fig, ax = plt.subplots(figsize=(6.6, 4.4 + 0.12 * len(histories)), layout="constrained")
     for label, h in histories.items():
@@ -326,8 +328,8 @@ def states_vs_time(t, series: dict, path, *, labels=("q", "p"), styles: dict | N
 def curves_vs_time(t, series: dict, path, *, bands: dict | None = None, ylabel: str,
                    title: str, logy: bool = False, styles: dict | None = None,
                    hline: float | None = None, ylim=None) -> Path:
-    """Like :func:`energy_vs_time` with per-curve ``styles``, an optional log
-    axis, y limits and a dotted reference level ``hline``."""
+    """Like [`energy_vs_time`][sphnn.plots.energy_vs_time] with per-curve ``styles``, an optional
+    log axis, y limits and a dotted reference level ``hline``."""
     fig, ax = plt.subplots(figsize=(6.6, 4.2 + 0.1 * len(series)), layout="constrained")
     if hline is not None:
         ax.axhline(hline, color="0.4", lw=0.8, ls=":")

@@ -1,11 +1,11 @@
 """What a run will cost before it starts: memory estimates and the time grid in
 the working precision.
 
-:func:`check_run_memory` refuses a simulation whose saved paths would not fit
-the device (:class:`RunTooLargeError`, with the estimate and the way out)
-instead of letting XLA die with ``RESOURCE_EXHAUSTED`` half-way;
-:func:`check_time_grid` refuses a step that the working dtype cannot resolve
-(``dt = 1e-45`` in float32 passes ``dt > 0`` but the state never moves).
+[`check_run_memory`][sphnn.resources.check_run_memory] refuses a simulation whose saved paths would
+not fit the device ([`RunTooLargeError`][sphnn.resources.RunTooLargeError], with the estimate and
+the way out) instead of letting XLA die with ``RESOURCE_EXHAUSTED`` half-way;
+[`check_time_grid`][sphnn.resources.check_time_grid] refuses a step that the working dtype cannot
+resolve (``dt = 1e-45`` in float32 passes ``dt > 0`` but the state never moves).
 """
 
 from __future__ import annotations
@@ -79,21 +79,21 @@ def estimate_run_memory(state_dim: int, n_paths: int, n_steps: int, *, save_ever
     return {"saved": saved, "working": working, "total": saved + working, "n_saved": n_saved}
 
 
-def check_run_memory(sys, n_paths: int, n_steps: int, *, save_every: int = 1,
+def check_run_memory(system, n_paths: int, n_steps: int, *, save_every: int = 1,
                      scheme: str = "euler_maruyama", keep_increments: bool = True,
                      itemsize: int | None = None, available: float | None = None) -> dict:
-    """Refuse a simulation of ``sys`` that would not fit in memory.
+    """Refuse a simulation of ``system`` that would not fit in memory.
 
-    Raises :class:`RunTooLargeError` naming the estimate, what the device has,
-    and the way out: fewer saved states (``save_every``), fewer paths, or
+    Raises [`RunTooLargeError`][sphnn.resources.RunTooLargeError] naming the estimate, what the
+    device has, and the way out: fewer saved states (``save_every``), fewer paths, or
     chunks of paths with their statistics combined. Returns the estimate."""
     if itemsize is None:
         import jax.numpy as jnp
 
         itemsize = jnp.zeros(()).dtype.itemsize
     implicit = scheme in ("midpoint", "gauss2", "gauss3", "discrete_gradient")
-    est = estimate_run_memory(sys.state_dim, n_paths, n_steps, save_every=save_every,
-                              noise_dim=sys.noise_dim, input_dim=sys.input_dim,
+    est = estimate_run_memory(system.state_dim, n_paths, n_steps, save_every=save_every,
+                              noise_dim=system.noise_dim, input_dim=system.input_dim,
                               itemsize=itemsize, keep_increments=keep_increments,
                               implicit=implicit)
     free = available_memory() if available is None else float(available)
@@ -110,7 +110,7 @@ def check_run_memory(sys, n_paths: int, n_steps: int, *, save_every: int = 1,
         ways.append("keep only running statistics of the paths instead of the paths")
         raise RunTooLargeError(
             f"this run needs about {_gb(est['total'])} ({n_paths} paths × {est['n_saved']} "
-            f"saved times × {sys.state_dim} states, {itemsize}-byte floats) but the device has "
+            f"saved times × {system.state_dim} states, {itemsize}-byte floats) but the device has "
             f"{_gb(free)} free; " + "; or ".join(ways), est["total"], free)
     return est
 
@@ -186,8 +186,8 @@ def check_run_arguments(t0: float, t1: float, dt: float, *, n_paths=None, save_e
                         dtype=np.float32) -> int:
     """The checks a simulation makes before it starts, in one call: ``n_paths``
     (``None`` or an integer ≥ 1), ``save_every`` (an integer ≥ 1 dividing the
-    steps) and the time grid in the working ``dtype`` (:func:`check_time_grid`).
-    Returns the number of steps."""
+    steps) and the time grid in the working ``dtype``
+    ([`check_time_grid`][sphnn.resources.check_time_grid]). Returns the number of steps."""
     check_integer("n_paths", n_paths, allow_none=True)
     save_every = check_integer("save_every", save_every)
     n_steps = check_time_grid(t0, t1, dt, dtype=dtype)

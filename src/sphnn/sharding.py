@@ -1,6 +1,6 @@
 """Paths sharded over devices: the mesh a run uses and the shardings of its arrays.
 
-:func:`sphnn.solve` splits the path axis over a one-dimensional
+[`sphnn.solve`][sphnn.solve.solve] splits the path axis over a one-dimensional
 ``jax.sharding.Mesh`` (by default every device of ``jax.devices()``: all
 local devices, and in a ``jax.distributed`` run those of every process) and
 lets XLA's SPMD partitioner run each device's share: arrays are placed with

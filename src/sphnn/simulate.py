@@ -1,9 +1,9 @@
-"""``simulate``: the eager wrapper of :func:`sphnn.solve`.
+"""``simulate``: the eager wrapper of [`sphnn.solve`][sphnn.solve.solve].
 
 It validates the input, shows a progress bar for long runs, turns a failed
-path into a :class:`SimulationError` naming the step, time and path, and
-returns a :class:`sphnn.Trajectory` with its metadata (system, scheme, key),
-ready to save. The numbers are those of :func:`sphnn.solve` on the same key.
+path into a [`SimulationError`][sphnn.simulate.SimulationError] naming the step, time and path, and
+returns a [`sphnn.Trajectory`][sphnn.Trajectory] with its metadata (system, scheme, key),
+ready to save. The numbers are those of [`sphnn.solve`][sphnn.solve.solve] on the same key.
 """
 
 from __future__ import annotations
@@ -13,12 +13,13 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, PRNGKeyArray
+from jaxtyping import ArrayLike, Float, PRNGKeyArray
 
 from .resources import check_run_memory
 from .schemes import AbstractScheme, get_scheme
 from .solve import NOT_CONVERGED, solve
 from .trajectory import Trajectory
+from .version import __version__
 
 
 class SimulationError(RuntimeError):
@@ -26,14 +27,12 @@ class SimulationError(RuntimeError):
 
 
 def _version() -> str:
-    from . import __version__
-
     return __version__
 
 
 def simulate(
-    sys,
-    x0: Float[Array, " n"] | Float[Array, "P n"],
+    system,
+    x0: Float[ArrayLike, " n"] | Float[ArrayLike, "P n"],
     t1: float,
     dt: float,
     *,
@@ -44,7 +43,7 @@ def simulate(
     control_period: float | None = None,
     save_every: int = 1,
     t0: float = 0.0,
-    increments: Float[Array, "P steps M"] | None = None,
+    increments: Float[ArrayLike, "P steps M"] | None = None,
     keep_increments: bool = True,
     truncate_increments: bool | float = False,
     progress: bool | None = None,
@@ -55,16 +54,16 @@ def simulate(
     devices=None,
     mesh=None,
 ) -> Trajectory:
-    """Simulate ``n_paths`` paths of ``sys`` on ``[t0, t1]`` with step ``dt``.
+    """Simulate ``n_paths`` paths of ``system`` on ``[t0, t1]`` with step ``dt``.
 
-    The arguments are those of :func:`sphnn.solve` (see there), plus
+    The arguments are those of [`sphnn.solve`][sphnn.solve.solve] (see there), plus
 
     - ``progress``: show a Rich progress bar (default: for long runs in a
       terminal);
     - ``meta``: extra entries for ``traj.meta`` (e.g. the seed);
     - ``observe``, ``chunk_size``, ``streams``, ``devices``, ``mesh``: as
-      :func:`sphnn.solve`; with ``observe`` the result is a
-      :class:`sphnn.streaming.Streamed` (``.observed``: the statistics at the
+      [`sphnn.solve`][sphnn.solve.solve]; with ``observe`` the result is a
+      [`sphnn.streaming.Streamed`][sphnn.streaming.Streamed] (``.observed``: the statistics at the
       saved times, no paths).
 
     Raises ``SimulationError`` for non-finite states (naming the first bad
@@ -85,12 +84,12 @@ def simulate(
         total *= chunking(int(n_paths or (x0.shape[0] if x0.ndim == 2 else 1)), chunk_size)[2]
     if observe is None:  # all paths are kept: refuse a run that cannot fit in memory
         P = int(x0.shape[0]) if x0.ndim == 2 else int(n_paths or 1)
-        check_run_memory(sys, P, round((float(t1) - float(t0)) / float(dt)),
+        check_run_memory(system, P, round((float(t1) - float(t0)) / float(dt)),
                          save_every=int(save_every), scheme=scheme.name,
                          keep_increments=keep_increments)
     bar = _Progress(total=total if progress else 0, enabled=bool(progress), label=scheme.name)
     with bar:
-        sol = solve(sys, x0, t1, dt, key=key, n_paths=n_paths, scheme=scheme, control=control,
+        sol = solve(system, x0, t1, dt, key=key, n_paths=n_paths, scheme=scheme, control=control,
                     control_period=control_period, save_every=save_every, t0=t0,
                     increments=increments, keep_increments=keep_increments,
                     truncate_increments=truncate_increments,
@@ -99,7 +98,7 @@ def simulate(
         jax.block_until_ready(sol)
 
     if observe is not None:
-        return _streamed(sys, sol, scheme, t0, dt, key, n_paths, x0, save_every, meta)
+        return _streamed(system, sol, scheme, t0, dt, key, n_paths, x0, save_every, meta)
     bad = _host(sol.first_bad_step)
     if (bad >= 0).any():
         path = int(np.argmin(np.where(bad >= 0, bad, np.iinfo(np.int32).max)))
@@ -116,17 +115,17 @@ def simulate(
     if key is None:
         key = jax.random.key(0)
     info = {
-        "system": sys.name,
-        "params": dict(sys.params),
+        "system": system.name,
+        "params": dict(system.params),
         "scheme": scheme.name,
         "calculus": scheme.calculus,
-        "convention": sys.convention,
+        "convention": system.convention,
         "t0": float(t0), "t1": float(t1), "dt": float(dt),
         "n_paths": int(sol.x.shape[0]), "save_every": int(save_every),
         "key": np.asarray(jax.random.key_data(key)).tolist(),
         "truncate_increments": truncate,
         "sphnn_version": _version(),
-        "parts": {k: list(v) for k, v in getattr(sys, "parts", ())},
+        "parts": {k: list(v) for k, v in getattr(system, "parts", ())},
         **({"control_period": float(control_period)} if control_period is not None else {}),
         **(meta or {}),
     }
@@ -143,7 +142,7 @@ def _host(a) -> np.ndarray:
     return np.asarray(a)
 
 
-def _streamed(sys, sol, scheme, t0, dt, key, n_paths, x0, save_every, meta):
+def _streamed(system, sol, scheme, t0, dt, key, n_paths, x0, save_every, meta):
     from .streaming import Streamed
 
     step = int(sol.first_bad_step)
@@ -154,7 +153,7 @@ def _streamed(sys, sol, scheme, t0, dt, key, n_paths, x0, save_every, meta):
                               f"(t = {t0 + step * dt:.6g}) on at least one path; try a smaller dt")
     P = int(n_paths or (x0.shape[0] if x0.ndim == 2 else 1))
     key = jax.random.key(0) if key is None else key
-    info = {"system": sys.name, "params": dict(sys.params), "scheme": scheme.name,
+    info = {"system": system.name, "params": dict(system.params), "scheme": scheme.name,
             "t0": float(t0), "dt": float(dt), "n_paths": P, "save_every": int(save_every),
             "key": np.asarray(jax.random.key_data(key)).tolist(), "streams": "per_path",
             "sphnn_version": _version(), **(meta or {})}
@@ -192,7 +191,7 @@ class _Progress:
         return self
 
     def update(self, done):
-        """Host callback of :func:`sphnn.solve`: ``done`` steps finished."""
+        """Host callback of [`sphnn.solve`][sphnn.solve.solve]: ``done`` steps finished."""
         if self.enabled:
             self._bar.update(self._task, completed=int(done))
 

@@ -3,10 +3,10 @@
 Paths are advanced together (``vmap`` of the scheme's pure ``step`` over paths,
 ``lax.scan`` over steps); the Brownian increments of step ``k`` are drawn
 inside the loop from ``fold_in(key, k)``, so memory grows with the saved states
-only. :func:`solve` returns arrays (a :class:`Solution`), never raises on what
-happens inside the loop (a per-path status says it) and runs under ``jit``,
-``vmap`` and ``grad``; :func:`sphnn.simulate` is its eager wrapper (errors,
-progress bar, :class:`sphnn.Trajectory`).
+only. [`solve`][sphnn.solve.solve] returns arrays (a [`Solution`][sphnn.solve.Solution]), never
+raises on what happens inside the loop (a per-path status says it) and runs under ``jit``,
+``vmap`` and ``grad``; [`sphnn.simulate`][sphnn.simulate.simulate] is its eager wrapper (errors,
+progress bar, [`sphnn.Trajectory`][sphnn.Trajectory]).
 
 Gradients. ``adjoint="checkpointed"`` (the default) is a reverse pass of our
 own: the carries at the starts of about ``√steps`` blocks are stored, each
@@ -32,6 +32,9 @@ configuration runs within a few per cent of this loop, but it returns neither
 the increments it drew (the energy ledger's martingale term) nor the implicit
 schemes' discrete energy balance nor a per-path report of the first
 non-finite or non-converged step, and has no port-Hamiltonian schemes.
+
+One idea: the driver loop; the time grid, the increments, saving and the reverse passes
+are parts of that loop.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ from collections.abc import Callable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float, Int, PRNGKeyArray
+from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray
 
 from .calculus import correlation_factor
 from .resources import check_time_grid
@@ -58,7 +61,7 @@ STREAMS = ("per_step", "per_path")
 
 
 class Solution(eqx.Module):
-    """What :func:`solve` returns: arrays only (a pytree).
+    """What [`solve`][sphnn.solve.solve] returns: arrays only (a pytree).
 
     ``t (T,)`` saved times; ``x (P, T, n)`` saved states; ``u, y (P, T, m)``
     input and output ``y = Gᵀ∇H`` at the saved times (``None`` without a port;
@@ -73,7 +76,7 @@ class Solution(eqx.Module):
 
     With ``observe=`` (streaming statistics) no paths are kept: ``x``, ``u``,
     ``y``, ``dW`` and ``balance`` are ``None``, ``observed`` holds the
-    statistics (:mod:`sphnn.streaming`), and ``status`` and
+    statistics ([`sphnn.streaming`][sphnn.streaming]), and ``status`` and
     ``first_bad_step`` are scalars: the worst code and the earliest bad step
     over all paths."""
 
@@ -95,9 +98,9 @@ class Solution(eqx.Module):
 
 def solve(
     system,
-    x0: Float[Array, " n"] | Float[Array, "P n"],
-    t1: float,
-    dt: float,
+    x0: Float[ArrayLike, " n"] | Float[ArrayLike, "P n"],
+    t1: float | Array | None,  # None with steps=: the grid is t0 + k dt (t0, dt may be traced)
+    dt: float | Array,
     *,
     key: PRNGKeyArray | None = None,
     n_paths: int | None = None,
@@ -105,8 +108,8 @@ def solve(
     control: Callable | None = None,
     control_period: float | None = None,
     save_every: int = 1,
-    t0: float = 0.0,
-    increments: Float[Array, "P steps M"] | None = None,
+    t0: float | Array = 0.0,
+    increments: Float[ArrayLike, "P steps M"] | None = None,
     keep_increments: bool = True,
     truncate_increments: bool | float = False,
     adjoint: str = "checkpointed",
@@ -124,13 +127,13 @@ def solve(
     ``jax.grad`` (with respect to the system's parameters, a controller's
     parameters, ``x0`` or a model's weights: they are all pytree leaves).
 
-    **Arguments** (as :func:`sphnn.simulate`):
+    **Arguments** (as [`sphnn.simulate`][sphnn.simulate.simulate]):
 
-    - ``system``: a :class:`sphnn.PHS` (a learned model: ``model.as_system()``).
+    - ``system``: a [`sphnn.PHS`][sphnn.PHS] (a learned model: ``model.as_system()``).
     - ``x0``: initial state ``(n,)`` (shared by all paths) or ``(P, n)``.
     - ``key``: ``jax.random`` key of the Brownian increments (required for a
       stochastic system unless ``increments`` are given).
-    - ``scheme``: a name of :data:`sphnn.schemes.SCHEMES` or a scheme object.
+    - ``scheme``: a name of `sphnn.schemes.SCHEMES` or a scheme object.
     - ``control``: input feedback ``u(t, x) -> (m,)`` (an ``eqx.Module`` with
       parameters is differentiated through); the system's default input
       otherwise. With control drivers (``ε_C > 0``) every scheme converges to
@@ -147,11 +150,11 @@ def solve(
     - ``steps``: the number of steps, needed only when ``t0``, ``t1`` or ``dt``
       are traced (inside ``jit``); then ``t1`` is ignored.
     - ``progress``: a host function called with the number of steps done
-      (about 50 times a run); used by :func:`sphnn.simulate`'s progress bar.
+      (about 50 times a run); used by [`sphnn.simulate`][sphnn.simulate.simulate]'s progress bar.
     - ``observe``: return running statistics (mean, var, se at the saved
       times) of observables instead of the paths: a callable ``f(t, x)``, a
       built-in (``"H"``, ``"x"``, ``"moments"``, ``"ledger"``,
-      ``"passivity"``), a list or a dict of them (:mod:`sphnn.streaming`).
+      ``"passivity"``), a list or a dict of them ([`sphnn.streaming`][sphnn.streaming]).
       Paths are integrated ``chunk_size`` at a time; memory ``O(chunk)``.
     - ``chunk_size``: at most this many paths per chunk with ``observe``
       (default 65536; chunks of equal size, a multiple of 128, little padding).
@@ -163,12 +166,12 @@ def solve(
       the number of paths nor on the chunking. Both are independent of the
       number of devices.
     - ``devices`` / ``mesh``: the devices the paths are split over
-      (:mod:`sphnn.sharding`): a count, a list of devices or a one-axis
+      ([`sphnn.sharding`][sphnn.sharding]): a count, a list of devices or a one-axis
       ``jax.sharding.Mesh``; by default every device of ``jax.devices()``.
       The returned arrays stay sharded along the paths; the numbers do not
       depend on the number of devices (bitwise on CPU).
 
-    **Returns** a :class:`Solution`.
+    **Returns** a [`Solution`][sphnn.solve.Solution].
     """
     scheme = get_scheme(scheme)
     if hasattr(system, "multiplier_dim"):  # a constrained (DAE) system
@@ -601,8 +604,8 @@ _solve = eqx.filter_jit(_integrate)
 def _solve_observed(scheme, system, u_fn, x0, t0, dt, key, factor, n_save, save_every, hold,
                     truncate, adjoint, progress, obs, P, chunk, block, n_chunks, mesh):
     """``lax.scan`` over chunks of ``chunk`` paths, each integrated by
-    :func:`_integrate` with per-path streams and summarised into running
-    moments (:mod:`sphnn.streaming`): memory ``O(chunk)``."""
+    `_integrate` with per-path streams and summarised into running
+    moments ([`sphnn.streaming`][sphnn.streaming]): memory ``O(chunk)``."""
     n = x0.shape[-1]
     keep = obs.needs_increments and system.noise_dim > 0
     n_steps = n_save * save_every
@@ -673,7 +676,7 @@ def solve_adaptive(
 
     For reference solutions and rollouts on irregular grids; tolerances
     default to 1e-10 (float64) or 1e-6 (float32). Fixed-step and stochastic
-    integration is :func:`solve`'s (``scheme="rk4"`` for the same ODE)."""
+    integration is [`solve`][sphnn.solve.solve]'s (``scheme="rk4"`` for the same ODE)."""
     x0 = jnp.atleast_2d(jnp.asarray(x0, float))
     tol = 1e-10 if x0.dtype == jnp.float64 else 1e-6
     return _adaptive(system.noise_free(), x0, jnp.asarray(ts, x0.dtype), rtol or tol,

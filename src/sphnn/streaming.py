@@ -26,10 +26,10 @@ so that sharded runs give the same bits. The results are
   arrays), or
 - a built-in name: ``"H"`` (the Hamiltonian), ``"x"`` (the state, first
   moments), ``"moments"`` (``x`` and ``xx = x xᵀ``, first and second
-  moments), ``"ledger"`` (the cumulative terms of :func:`sphnn.energy_ledger`:
+  moments), ``"ledger"`` (the cumulative terms of [`sphnn.energy_ledger`][sphnn.energy_ledger]:
   stored, dissipated, supplied, injected, martingale, residual),
   ``"passivity"`` (``excess = H(X_t) − H(X_0) − ∫uᵀy δZ^C`` and the
-  ledger's ``residual``, what :func:`sphnn.check_passivity` ``kind="weak"``
+  ledger's ``residual``, what [`sphnn.check_passivity`][sphnn.check_passivity] ``kind="weak"``
   needs), or
 - a dict ``{name: callable or built-in}`` or a list of built-in names.
 
@@ -58,7 +58,7 @@ CHUNK = 65536
 
 class Observer(eqx.Module):
     """What ``observe=`` asked for, normalised: ``fns`` maps a name to a
-    function of a chunk's :class:`sphnn.Solution` giving arrays
+    function of a chunk's [`sphnn.Solution`][sphnn.Solution] giving arrays
     ``(paths, T, ...)``; ``flat`` says that the result is one stats dict."""
 
     fns: dict
@@ -273,8 +273,8 @@ class Streamed(eqx.Module):
     saved times, no paths.
 
     ``t (T,)`` saved times; ``observed``: ``{"mean", "var", "se", "n"}`` (or
-    one such dict per observable, see :mod:`sphnn.streaming`); ``n_paths``;
-    ``meta`` as :class:`sphnn.Trajectory`'s."""
+    one such dict per observable, see [`sphnn.streaming`][sphnn.streaming]); ``n_paths``;
+    ``meta`` as [`sphnn.Trajectory`][sphnn.Trajectory]'s."""
 
     t: Float[Array, " T"]
     observed: dict

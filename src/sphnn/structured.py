@@ -7,9 +7,9 @@ state split ``x = (q, p)``, ``q ∈ R^{d_q}``, ``p ∈ R^{d_p}``::
     H(x) = V(q) + T(p)
     J = [[0, D], [−Dᵀ, 0]],   R = [[0, 0], [0, R_p]],   G = [0; G_p],   Σ = [0; Σ_p]
 
-(the port-Hamiltonian form of arXiv:2509.06674, eq. ``eq:phs_drift``, with the
-canonical coupling of positions and momenta). :class:`SeparablePHS` is a
-:class:`sphnn.PHS` — every field (``J``, ``R``, ``G``, ``noise``) is still a
+(the port-Hamiltonian form of arXiv:2509.06674, eq. (49), with the
+canonical coupling of positions and momenta). [`SeparablePHS`][sphnn.structured.SeparablePHS] is a
+[`sphnn.PHS`][sphnn.PHS] — every field (``J``, ``R``, ``G``, ``noise``) is still a
 ``lineax`` operator and every public method returns the same numbers — whose hot
 methods (``grad_H``, ``structure_field``, ``declared_drift``, ``drift``,
 ``noise_increment``) work on the two halves directly::
@@ -36,29 +36,29 @@ from .structure import PHS
 
 
 class SeparablePHS(PHS):
-    """A :class:`sphnn.PHS` with ``H = V(q) + T(p)`` and the block structure of
+    """A [`sphnn.PHS`][sphnn.PHS] with ``H = V(q) + T(p)`` and the block structure of
     the module docstring (constant blocks, given as matrix-free maps).
 
-    Parameters
-    ----------
-    V, T:
-        Potential ``V: R^{d_q} → R`` and kinetic energy ``T: R^{d_p} → R``.
-    D, D_T:
-        ``p``-space → ``q``-space coupling ``v ↦ D v`` and its transpose
-        ``w ↦ Dᵀ w`` (the caller guarantees they are transposes: checked by
-        :meth:`sphnn.PHS.validate` through the skewness of ``J``).
-    d_q, d_p:
-        Sizes of the two halves.
-    R_p:
-        Dissipation on the momenta, ``v ↦ R_p v`` (symmetric PSD), or ``None``.
-    G_p, input_dim:
-        Input map ``u ↦ G_p u`` into the momenta and the number of inputs.
-    noise_p, noise_dim:
-        Noise map ``w ↦ Σ_p w`` into the momenta (additive) and its columns.
-    grad_V, grad_T:
-        Analytic gradients (default: autodiff of ``V`` and ``T``).
-    **kwargs:
-        Passed to :class:`sphnn.PHS` (``name``, ``params``, ``validate``, ...).
+    **Parameters**
+
+    - `V`, `T`:
+      Potential ``V: R^{d_q} → R`` and kinetic energy ``T: R^{d_p} → R``.
+    - `D`, `D_T`:
+      ``p``-space → ``q``-space coupling ``v ↦ D v`` and its transpose
+      ``w ↦ Dᵀ w`` (the caller guarantees they are transposes: checked by
+      [`sphnn.PHS.validate`][sphnn.PHS.validate] through the skewness of ``J``).
+    - `d_q`, `d_p`:
+      Sizes of the two halves.
+    - `R_p`:
+      Dissipation on the momenta, ``v ↦ R_p v`` (symmetric PSD), or ``None``.
+    - `G_p`, `input_dim`:
+      Input map ``u ↦ G_p u`` into the momenta and the number of inputs.
+    - `noise_p`, `noise_dim`:
+      Noise map ``w ↦ Σ_p w`` into the momenta (additive) and its columns.
+    - `grad_V`, `grad_T`:
+      Analytic gradients (default: autodiff of ``V`` and ``T``).
+    - `**kwargs`:
+      Passed to [`sphnn.PHS`][sphnn.PHS] (``name``, ``params``, ``validate``, ...).
     """
 
     V: Callable

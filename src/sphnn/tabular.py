@@ -1,6 +1,6 @@
-"""Paths as a CSV table: what :meth:`sphnn.Trajectory.to_csv` and
+"""Paths as a CSV table: what [`sphnn.Trajectory.to_csv`][sphnn.Trajectory.to_csv] and
 ``sphnn simulate --out paths.csv`` write, and what ``sphnn train --data`` and
-:func:`sphnn.nn.load_trajectories` read back.
+[`sphnn.nn.load_trajectories`][sphnn.nn.load_trajectories] read back.
 
 One row per path and saved time: ``trajectory, t``, the states (``q, p`` for
 one degree of freedom; ``q1..qd, p1..pd`` for an even dimension; ``x1..xn``

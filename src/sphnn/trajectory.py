@@ -23,18 +23,18 @@ FORMAT_VERSION = 1
 class Trajectory(eqx.Module):
     """Paths of a system.
 
-    Attributes
-    ----------
-    t: ``(T,)`` saved times.
-    x: ``(P, T, n)`` states per path and time.
-    u, y: ``(P, T, m_u)`` input and power-conjugate output at the saved times.
-    dW: ``(P, T−1, M)`` Brownian increments between saved times (for the
-        energy ledger's martingale term).
-    balance: per-interval discrete energy balance terms reported by an
-        implicit scheme, each ``(P, T−1)``.
-    meta: JSON-serialisable description: system name and parameters, scheme,
-        ``dt``, seed/key, convention, sphnn version, and ``parts`` (subsystem
-        name -> ``[start, stop)`` state slice) for interconnected systems.
+    **Attributes**
+
+    - `t`: ``(T,)`` saved times.
+    - `x`: ``(P, T, n)`` states per path and time.
+    - `u`, `y`: ``(P, T, m_u)`` input and power-conjugate output at the saved times.
+    - `dW`: ``(P, T−1, M)`` Brownian increments between saved times (for the
+      energy ledger's martingale term).
+    - `balance`: per-interval discrete energy balance terms reported by an
+      implicit scheme, each ``(P, T−1)``.
+    - `meta`: JSON-serialisable description: system name and parameters, scheme,
+      ``dt``, seed/key, convention, sphnn version, and ``parts`` (subsystem
+      name -> ``[start, stop)`` state slice) for interconnected systems.
     """
 
     t: Float[Array, " T"]
@@ -91,15 +91,15 @@ class Trajectory(eqx.Module):
     def to_csv(self, path: str | os.PathLike, *, overwrite: bool = False,
                states: list[str] | None = None) -> Path:
         """Write the paths as a CSV table ``trajectory, t, q, p[, u]`` (one row per
-        path and time; see :mod:`sphnn.tabular`), which ``sphnn train --data`` and
-        :func:`sphnn.nn.load_trajectories` read back."""
+        path and time; see [`sphnn.tabular`][sphnn.tabular]), which ``sphnn train --data`` and
+        [`sphnn.nn.load_trajectories`][sphnn.nn.load_trajectories] read back."""
         from .tabular import trajectory_to_csv
 
         return trajectory_to_csv(self, path, overwrite=overwrite, states=states)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Trajectory:
-        """Read a file written by :meth:`save` (no pickle is ever loaded)."""
+        """Read a file written by `save` (no pickle is ever loaded)."""
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"no trajectory file at {path}")
@@ -132,8 +132,8 @@ def read_npz(path: str | os.PathLike, *, what: str = "NumPy .npz archive") -> di
     its headers: the zip signature is checked first, every member must be a
     ``.npy`` of a plain (non-object) dtype whose declared shape fits the bytes
     the member holds, so a random, truncated or crafted file gives a
-    :class:`TrajectoryFileError` saying what it is not (never NumPy's
-    ``allow_pickle`` text, never a giant allocation)."""
+    [`TrajectoryFileError`][sphnn.trajectory.TrajectoryFileError] saying what it is not (never
+    NumPy's ``allow_pickle`` text, never a giant allocation)."""
     path = Path(path)
     try:
         with open(path, "rb") as f:

@@ -4,8 +4,9 @@ Controllers are Equinox modules called as ``u = ctrl(t, x)`` (usable as
 ``simulate(..., control=ctrl)`` and ``solve(..., control=ctrl)``): damping injection,
 IDA-PBC energy shaping with its matching condition, the stochastic compensation ``μ``
 of ``u = −K(x) + μ(x)``, the LQR baseline, the neural gradient-field controller
-(Colonius–Grüne, adapted to SPHS). :func:`closed_loop` gives the loop back as an SPHS;
-:func:`lyapunov_check` verifies ``LV ≤ −cV + d`` and ``E V(X_t) ≤ e^{−ct}E V(X_0) + d/c``.
+(Colonius–Grüne, adapted to SPHS). [`closed_loop`][sphnn.control.closed_loop] gives the loop back as
+an SPHS; [`lyapunov_check`][sphnn.control.lyapunov_check] verifies ``LV ≤ −cV + d`` and ``E V(X_t) ≤
+e^{−ct}E V(X_0) + d/c``.
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
-"""``closed_loop(sys, ctrl)``: the feedback loop as an SPHS again, so that every tool
+"""``closed_loop(system, ctrl)``: the feedback loop as an SPHS again, so that every tool
 (energy ledger, passivity, generator, simulate) applies to it.
 
 - damping injection ``u = −K y``: ``(H, J − G K_a Gᵀ, R + G K_s Gᵀ, G, Σ)``;
-- IDA-PBC (:func:`sphnn.control.energy_shaping`), optionally plus the stochastic
-  compensation on the same ``H_d``: ``(H_d, J_d, R_d + ρ s(x) G Gᵀ, G, Σ)`` — the
+- IDA-PBC ([`sphnn.control.energy_shaping`][sphnn.control.energy_shaping]), optionally plus the
+  stochastic compensation on the same ``H_d``: ``(H_d, J_d, R_d + ρ s(x) G Gᵀ, G, Σ)`` — the
   storage is ``H_d``;
 - any other law: the system with ``ctrl`` as its default input (storage ``H``); the
   ledger's ``supplied`` term is then the energy the controller adds or removes.
@@ -21,37 +21,37 @@ from .feedback import DampingInjection, Sum
 from .ida import EnergyShaping
 
 
-def _has_drivers(sys) -> bool:
-    return bool(sys.structure_noise or sys.control_noise)
+def _has_drivers(system) -> bool:
+    return bool(system.structure_noise or system.control_noise)
 
 
-def _copy(sys, **changes) -> PHS:
+def _copy(system, **changes) -> PHS:
     fields = dict(
-        hamiltonian=sys.hamiltonian, J=sys.J, R=sys.R, G=sys.G, noise=sys.noise,
-        convention=sys.convention, structure_noise=sys.structure_noise,
-        control_noise=sys.control_noise, correlation=sys.correlation, control=sys.control,
-        extra_drift=sys.extra_drift, state_dim=sys.state_dim, name=sys.name,
-        params=dict(sys.params), parts=dict(sys.parts), validate=False,
+        hamiltonian=system.hamiltonian, J=system.J, R=system.R, G=system.G, noise=system.noise,
+        convention=system.convention, structure_noise=system.structure_noise,
+        control_noise=system.control_noise, correlation=system.correlation, control=system.control,
+        extra_drift=system.extra_drift, state_dim=system.state_dim, name=system.name,
+        params=dict(system.params), parts=dict(system.parts), validate=False,
     )
     fields.update(changes)
     return PHS(**fields)
 
 
-def closed_loop(sys, ctrl, *, name: str | None = None) -> PHS:
-    """The closed loop of ``sys`` under ``ctrl`` (module docstring) as a :class:`PHS`."""
-    name = name or f"closed_loop({sys.name})"
-    if not sys.input_dim:
+def closed_loop(system, ctrl, *, name: str | None = None) -> PHS:
+    """The closed loop of ``system`` under ``ctrl`` (module docstring) as a [`PHS`][sphnn.PHS]."""
+    name = name or f"closed_loop({system.name})"
+    if not system.input_dim:
         raise ValueError("closed_loop: the system has no input port G")
-    if isinstance(ctrl, DampingInjection) and not _has_drivers(sys) and ctrl.sys is sys:
-        return _damped(sys, ctrl.K, name)
+    if isinstance(ctrl, DampingInjection) and not _has_drivers(system) and ctrl.system is system:
+        return _damped(system, ctrl.K, name)
     ida, comp = _ida_parts(ctrl)
-    if ida is not None and ida.sys is sys:
-        if _has_drivers(sys):
+    if ida is not None and ida.system is system:
+        if _has_drivers(system):
             raise ValueError(
                 "closed_loop: with structure or control drivers (ε_S, ε_C > 0) the IDA "
-                "closed loop is not an SPHS in H_d; simulate sys with control=ctrl instead")
-        return _shaped(sys, ida, comp, name)
-    return _copy(sys, control=ctrl, name=name)
+                "closed loop is not an SPHS in H_d; simulate the system with control=ctrl instead")
+        return _shaped(system, ida, comp, name)
+    return _copy(system, control=ctrl, name=name)
 
 
 def _ida_parts(ctrl):
@@ -65,37 +65,38 @@ def _ida_parts(ctrl):
     return None, None
 
 
-def _damped(sys, K, name):
+def _damped(system, K, name):
     K_s, K_a = 0.5 * (K + K.T), 0.5 * (K - K.T)
-    constant = not any(callable(M) and not hasattr(M, "as_matrix") for M in (sys.J, sys.R, sys.G))
-    n = sys.state_dim
+    constant = not any(callable(M) and not hasattr(M, "as_matrix")
+                       for M in (system.J, system.R, system.G))
+    n = system.state_dim
 
     def J(x):
-        G = as_dense(sys.G_at(x))
-        return as_dense(sys.J_at(x)) - G @ K_a @ G.T
+        G = as_dense(system.G_at(x))
+        return as_dense(system.J_at(x)) - G @ K_a @ G.T
 
     def R(x):
-        G = as_dense(sys.G_at(x))
-        R0 = sys.R_at(x)
+        G = as_dense(system.G_at(x))
+        R0 = system.R_at(x)
         R0 = jnp.zeros((n, n), x.dtype) if R0 is None else as_dense(R0)
         return R0 + G @ K_s @ G.T
 
     if constant:
         x0 = jnp.zeros((n,))
-        return _copy(sys, J=J(x0), R=R(x0), control=None, name=name)
-    return _copy(sys, J=J, R=R, control=None, name=name)
+        return _copy(system, J=J(x0), R=R(x0), control=None, name=name)
+    return _copy(system, J=J, R=R, control=None, name=name)
 
 
-def _shaped(sys, ida: EnergyShaping, comp, name):
+def _shaped(system, ida: EnergyShaping, comp, name):
     def R(x):
         R_d = ida.R_d_at(x)
-        if comp is None or not sys.noise_dim:
+        if comp is None or not system.noise_dim:
             return R_d
-        G = as_dense(sys.G_at(x))
-        s = jnp.maximum(noise_injection(sys, comp.H_d, 0.0, x), 0.0)
+        G = as_dense(system.G_at(x))
+        s = jnp.maximum(noise_injection(system, comp.H_d, 0.0, x), 0.0)
         return R_d + comp.rho * s * (G @ G.T)
 
-    return _copy(sys, hamiltonian=ida.H_d, J=ida.J_d_at, R=R, control=None, name=name)
+    return _copy(system, hamiltonian=ida.H_d, J=ida.J_d_at, R=R, control=None, name=name)
 
 
 def storage(closed):

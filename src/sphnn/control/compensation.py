@@ -2,7 +2,7 @@ r"""The stochastic compensation ``μ(x)`` of ``u = −K(x) + μ(x)`` (arXiv:2509
 
 **Derivation.** Let a deterministic design ``β = −K`` give the closed loop
 ``dX = (J_d − R_d)∇H_d dt + G μ dt + Σ dW`` (IDA-PBC; for damping injection
-``H_d = H``). By Itô's formula (paper eq. ``eq:ito_generator``) its generator on
+``H_d = H``). By Itô's formula (paper eq. (50)) its generator on
 ``H_d`` is
 
 .. math::
@@ -11,7 +11,7 @@ r"""The stochastic compensation ``μ(x)`` of ``u = −K(x) + μ(x)`` (arXiv:2509
     y_d = Gᵀ∇H_d,\quad s(x) = ½\,\mathrm{tr}\big(Σ C Σᵀ ∇²H_d\big)(x),
 
 (plus ``∇H_dᵀ c`` for Stratonovich noise, ``c`` the Itô correction — computed, like
-``s``, from :func:`sphnn.generator`). ``s ≥ 0`` for convex ``H_d``: it is the energy
+``s``, from [`sphnn.generator`][sphnn.generator]). ``s ≥ 0`` for convex ``H_d``: it is the energy
 the noise injects per unit time. The compensation adds damping along the output
 direction, in proportion to that injection:
 
@@ -35,7 +35,8 @@ With noise that does not vanish at the target, ``s(x*) > 0`` and no feedback thr
 cannot go to zero — the best is a smaller stationary level ``d/c`` (a larger ``c``
 from the added damping). With noise vanishing at the target (``Σ(x*) = 0``, e.g.
 multiplicative noise) ``s = O(|x − x*|²) ≤ c' H_d`` near ``x*`` and ``d = 0``:
-asymptotic stability in mean. :func:`sphnn.control.lyapunov_check` measures ``(c, d)``.
+asymptotic stability in mean. [`sphnn.control.lyapunov_check`][sphnn.control.lyapunov_check]
+measures ``(c, d)``.
 """
 
 from __future__ import annotations
@@ -50,33 +51,33 @@ from ..calculus import generator
 from .feedback import Controller
 
 
-def noise_injection(sys, V: Callable, t, x) -> jax.Array:
+def noise_injection(system, V: Callable, t, x) -> jax.Array:
     """``s(x) = LV − ∇Vᵀ b`` at ``u = 0``: the Itô term ``½ tr(ΣCΣᵀ∇²V)`` (and the
-    work of the Itô correction for Stratonovich noise) of ``sys`` on ``V``."""
-    u0 = jnp.zeros((sys.input_dim,), jnp.result_type(x))
-    LV = generator(sys, V)(t, x, u0)
-    return LV - jnp.vdot(jax.grad(V)(x), sys.declared_drift(t, x, u0))
+    work of the Itô correction for Stratonovich noise) of ``system`` on ``V``."""
+    u0 = jnp.zeros((system.input_dim,), jnp.result_type(x))
+    LV = generator(system, V)(t, x, u0)
+    return LV - jnp.vdot(jax.grad(V)(x), system.declared_drift(t, x, u0))
 
 
 class StochasticCompensation(Controller):
     """``μ(x) = −ρ s(x) G(x)ᵀ∇H_d(x)`` (module docstring)."""
 
-    sys: eqx.Module
+    system: eqx.Module
     H_d: Callable
     rho: float | jax.Array
 
     def __call__(self, t, x):
-        if not self.sys.noise_dim:
-            return jnp.zeros((self.sys.input_dim,), jnp.result_type(x))
-        s = jnp.maximum(noise_injection(self.sys, self.H_d, t, x), 0.0)
-        y_d = self.sys.G_at(x).T @ jax.grad(self.H_d)(x)
+        if not self.system.noise_dim:
+            return jnp.zeros((self.system.input_dim,), jnp.result_type(x))
+        s = jnp.maximum(noise_injection(self.system, self.H_d, t, x), 0.0)
+        y_d = self.system.G_at(x).T @ jax.grad(self.H_d)(x)
         return -self.rho * s * y_d
 
 
-def stochastic_compensation(sys, H_d: Callable, rho: float = 1.0) -> StochasticCompensation:
+def stochastic_compensation(system, H_d: Callable, rho: float = 1.0) -> StochasticCompensation:
     """``μ`` for storage ``H_d`` with strength ``ρ ≥ 0`` (module docstring)."""
     if not float(rho) >= 0:
         raise ValueError(f"stochastic_compensation: rho must be ≥ 0, got {rho}")
-    if not sys.input_dim:
+    if not system.input_dim:
         raise ValueError("stochastic_compensation: the system has no input port G")
-    return StochasticCompensation(sys, H_d, rho)
+    return StochasticCompensation(system, H_d, rho)

@@ -7,6 +7,8 @@ passed as ``simulate(..., control=ctrl)`` or ``solve(..., control=ctrl)``.
 
 from __future__ import annotations
 
+import abc
+
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -14,10 +16,12 @@ from jaxtyping import Array, Float
 
 
 class Controller(eqx.Module):
-    """A feedback law ``u = ctrl(t, x)``; ``a + b`` adds two laws."""
+    """A feedback law ``u = ctrl(t, x)``; ``a + b`` adds two laws. Abstract: every
+    concrete controller is a final subclass implementing ``__call__``."""
 
+    @abc.abstractmethod
     def __call__(self, t, x: Float[Array, " n"]) -> Float[Array, " m"]:
-        raise NotImplementedError
+        """The input ``u(t, x)``."""
 
     def __add__(self, other: Controller) -> Sum:
         return Sum((self, other))
@@ -53,7 +57,7 @@ class LinearFeedback(Controller):
         return z @ self.P @ z
 
 
-def _gain_matrix(gain, m: int, what: str) -> Array:
+def gain_matrix(gain, m: int, what: str) -> Array:
     K = np.asarray(gain, dtype=float)
     if K.ndim == 0:
         K = float(K) * np.eye(m)
@@ -75,18 +79,18 @@ class DampingInjection(Controller):
     """Damping injection ``u = −K y``, ``y = G(x)ᵀ∇H(x)`` with ``K ⪰ 0``: the
     closed loop is the SPHS with ``R + G K_s Gᵀ`` (``K_s`` the symmetric part) and
     ``J − G K_a Gᵀ`` (``K_a`` the skew part), so ``LH = −∇Hᵀ(R + G K_s Gᵀ)∇H +
-    ½ tr(ΣΣᵀ∇²H)`` (paper eq. ``eq:gen_H_with_y`` with ``u = −K y``)."""
+    ½ tr(ΣΣᵀ∇²H)`` (paper eq. (52) with ``u = −K y``)."""
 
-    sys: eqx.Module
+    system: eqx.Module
     K: Float[Array, "m m"]
 
     def __call__(self, t, x):
-        return -self.K @ self.sys.output(t, x)
+        return -self.K @ self.system.output(t, x)
 
 
-def damping_injection(sys, gain) -> DampingInjection:
+def damping_injection(system, gain) -> DampingInjection:
     """``u = −K y`` (``gain``: a number, one number per input, or an ``(m, m)`` matrix
     with positive semi-definite symmetric part; otherwise a ``ValueError``)."""
-    if not sys.input_dim:
+    if not system.input_dim:
         raise ValueError("damping_injection: the system has no input port G")
-    return DampingInjection(sys, _gain_matrix(gain, sys.input_dim, "damping_injection"))
+    return DampingInjection(system, gain_matrix(gain, system.input_dim, "damping_injection"))

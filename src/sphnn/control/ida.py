@@ -10,10 +10,10 @@ gives the closed-loop drift ``(J_d − R_d)∇H_d`` exactly when the matching co
 
     G^⊥ [(J_d − R_d)∇H_d − (J − R)∇H] = 0      (G^⊥ G = 0, G^⊥ of full rank)
 
-holds. :func:`energy_shaping` evaluates it at sampled states and refuses a design
-that fails it. Potential shaping of a mechanical system (``H_d = H + φ(q)``,
+holds. [`energy_shaping`][sphnn.control.ida.energy_shaping] evaluates it at sampled states and
+refuses a design that fails it. Potential shaping of a mechanical system (``H_d = H + φ(q)``,
 ``J_d = J``, ``R_d = R + G K_v Gᵀ``) is the common special case,
-:func:`potential_shaping`.
+[`potential_shaping`][sphnn.control.ida.potential_shaping].
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ..structure import as_dense
-from .feedback import Controller, _gain_matrix
+from .feedback import Controller, gain_matrix
 
 
 class MatchingError(ValueError):
@@ -42,33 +42,33 @@ def _field_at(M, x, default):
 
 class EnergyShaping(Controller):
     """The IDA-PBC law of the module docstring; ``H_d``, ``J_d``, ``R_d`` are kept
-    for :func:`sphnn.control.closed_loop` (whose storage is then ``H_d``)."""
+    for [`sphnn.control.closed_loop`][sphnn.control.closed_loop] (whose storage is then ``H_d``)."""
 
-    sys: eqx.Module
+    system: eqx.Module
     H_d: Callable
     J_d: object
     R_d: object
 
     def J_d_at(self, x):
-        return _field_at(self.J_d, x, as_dense(self.sys.J_at(x)))
+        return _field_at(self.J_d, x, as_dense(self.system.J_at(x)))
 
     def R_d_at(self, x):
-        R = self.sys.R_at(x)
+        R = self.system.R_at(x)
         zero = jnp.zeros((x.shape[0], x.shape[0]), x.dtype)
         return _field_at(self.R_d, x, zero if R is None else as_dense(R))
 
     def target_minus_open(self, x) -> Float[Array, " n"]:
         """``w(x) = (J_d − R_d)∇H_d − (J − R)∇H``."""
         e_d = jax.grad(self.H_d)(x)
-        return (self.J_d_at(x) - self.R_d_at(x)) @ e_d - self.sys.structure_field(x)
+        return (self.J_d_at(x) - self.R_d_at(x)) @ e_d - self.system.structure_field(x)
 
     def __call__(self, t, x):
-        G = as_dense(self.sys.G_at(x))
+        G = as_dense(self.system.G_at(x))
         return jnp.linalg.solve(G.T @ G, G.T @ self.target_minus_open(x))
 
     def matching_residual(self, x) -> Float[Array, ""]:
         """``|G^⊥ w(x)|``: the part of ``w`` outside the range of ``G``."""
-        G = as_dense(self.sys.G_at(x))
+        G = as_dense(self.system.G_at(x))
         w = self.target_minus_open(x)
         return jnp.linalg.norm(w - G @ jnp.linalg.solve(G.T @ G, G.T @ w))
 
@@ -91,7 +91,7 @@ def _matching_numbers(ctrl: EnergyShaping, xs):
     def one(x):
         Jd, Rd = ctrl.J_d_at(x), ctrl.R_d_at(x)
         scale = (jnp.linalg.norm(Jd @ jax.grad(ctrl.H_d)(x))
-                 + jnp.linalg.norm(ctrl.sys.structure_field(x)))
+                 + jnp.linalg.norm(ctrl.system.structure_field(x)))
         skew = jnp.max(jnp.abs(Jd + Jd.T)) / jnp.maximum(1.0, jnp.max(jnp.abs(Jd)))
         lam = jnp.linalg.eigvalsh(0.5 * (Rd + Rd.T))[0] / jnp.maximum(1.0, jnp.max(jnp.abs(Rd)))
         return ctrl.matching_residual(x), scale, skew, lam
@@ -99,23 +99,23 @@ def _matching_numbers(ctrl: EnergyShaping, xs):
     return jax.vmap(one)(xs)
 
 
-def energy_shaping(sys, H_d: Callable, J_d=None, R_d=None, *, states=None,
+def energy_shaping(system, H_d: Callable, J_d=None, R_d=None, *, states=None,
                    rtol: float = 1e-6) -> EnergyShaping:
     """The IDA-PBC controller for ``(H_d, J_d, R_d)`` (``None``: the system's own
     ``J`` and ``R``). ``J_d``, ``R_d``: arrays or callables ``x -> (n, n)``.
 
     The matching condition is evaluated at ``states`` (``(k, n)``; default a fixed
     probe set); a residual above ``rtol`` times the size of the terms raises a
-    :class:`MatchingError` (a ``ValueError``) naming the largest residual and the
-    state where it occurs. ``J_d`` must be skew and ``R_d`` symmetric PSD there.
+    [`MatchingError`][sphnn.control.ida.MatchingError] (a ``ValueError``) naming the largest
+    residual and the state where it occurs. ``J_d`` must be skew and ``R_d`` symmetric PSD there.
     """
-    if not sys.input_dim:
+    if not system.input_dim:
         raise ValueError("energy_shaping: the system has no input port G")
     if not callable(H_d):
         raise ValueError(f"energy_shaping: H_d must be a callable x -> scalar, got "
                          f"{type(H_d).__name__}")
-    ctrl = EnergyShaping(sys, H_d, J_d, R_d)
-    xs = _probe_states(sys.state_dim, states)
+    ctrl = EnergyShaping(system, H_d, J_d, R_d)
+    xs = _probe_states(system.state_dim, states)
     res, scale, skew, min_eig = (np.asarray(v) for v in _matching_numbers(ctrl, xs))
     worst = int(np.argmax(res / (1.0 + scale)))
     if not np.all(np.isfinite(res)):
@@ -135,7 +135,7 @@ def energy_shaping(sys, H_d: Callable, J_d=None, R_d=None, *, states=None,
     return ctrl
 
 
-def potential_shaping(sys, phi: Callable, damping=0.0, *, states=None) -> EnergyShaping:
+def potential_shaping(system, phi: Callable, damping=0.0, *, states=None) -> EnergyShaping:
     """Potential shaping of a mechanical SPHS ``x = (q, p)``: ``H_d = H + φ(q)``,
     ``J_d = J``, ``R_d = R + G K_v Gᵀ`` (``damping``: ``K_v ⪰ 0``, a number or an
     ``(m, m)`` matrix). With canonical ``J`` the law is
@@ -146,19 +146,19 @@ def potential_shaping(sys, phi: Callable, damping=0.0, *, states=None) -> Energy
     Example (mass-spring, move the rest point to ``q*`` with stiffness ``k_d``):
     ``φ(q) = ½ k_d (q − q*)² − ½ k q²``.
     """
-    n = sys.state_dim
+    n = system.state_dim
     if n % 2:
         raise ValueError(f"potential_shaping: x = (q, p) needs an even state_dim, got {n}")
     d = n // 2
-    K_v = _gain_matrix(damping, sys.input_dim, "potential_shaping")
+    K_v = gain_matrix(damping, system.input_dim, "potential_shaping")
 
     def H_d(x):
-        return sys.hamiltonian(x) + phi(x[:d])
+        return system.hamiltonian(x) + phi(x[:d])
 
     def R_d(x):
-        R = sys.R_at(x)
+        R = system.R_at(x)
         R = jnp.zeros((n, n), x.dtype) if R is None else as_dense(R)
-        G = as_dense(sys.G_at(x))
+        G = as_dense(system.G_at(x))
         return R + G @ K_v @ G.T
 
-    return energy_shaping(sys, H_d, None, R_d, states=states)
+    return energy_shaping(system, H_d, None, R_d, states=states)

@@ -14,28 +14,28 @@ import numpy as np
 from .feedback import LinearFeedback
 
 
-def linearise(sys, x_star=None, u_star=None, t: float = 0.0):
+def linearise(system, x_star=None, u_star=None, t: float = 0.0):
     """``(A, B)`` of the Itô drift at ``(x*, u*)`` (default the origin, ``u = 0``)."""
-    n, m = sys.state_dim, sys.input_dim
+    n, m = system.state_dim, system.input_dim
     x_star = jnp.zeros((n,)) if x_star is None else jnp.asarray(x_star, dtype=float)
     u_star = jnp.zeros((m,)) if u_star is None else jnp.asarray(u_star, dtype=float)
     if x_star.shape != (n,) or u_star.shape != (m,):
         raise ValueError(f"linearise: x_star must have shape ({n},) and u_star ({m},), got "
                          f"{x_star.shape} and {u_star.shape}")
-    A = jax.jacfwd(lambda x: sys.drift(t, x, u_star))(x_star)
-    B = jax.jacfwd(lambda u: sys.drift(t, x_star, u))(u_star)
+    A = jax.jacfwd(lambda x: system.drift(t, x, u_star))(x_star)
+    B = jax.jacfwd(lambda u: system.drift(t, x_star, u))(u_star)
     return np.asarray(A), np.asarray(B), x_star, u_star
 
 
-def lqr(sys, Q=None, R=None, *, x_star=None, u_star=None) -> LinearFeedback:
-    """The LQR of ``sys`` linearised at ``(x*, u*)`` with weights ``Q`` (``(n, n)``,
+def lqr(system, Q=None, R=None, *, x_star=None, u_star=None) -> LinearFeedback:
+    """The LQR of ``system`` linearised at ``(x*, u*)`` with weights ``Q`` (``(n, n)``,
     default ``I``) and ``R`` (``(m, m)``, default ``I``); returns a
-    :class:`LinearFeedback` carrying the Riccati solution ``P``."""
+    [`LinearFeedback`][sphnn.control.LinearFeedback] carrying the Riccati solution ``P``."""
     from scipy.linalg import solve_continuous_are
 
-    if not sys.input_dim:
+    if not system.input_dim:
         raise ValueError("lqr: the system has no input port G")
-    A, B, x_star, u_star = linearise(sys, x_star, u_star)
+    A, B, x_star, u_star = linearise(system, x_star, u_star)
     n, m = B.shape
     Q = np.eye(n) if Q is None else np.atleast_2d(np.asarray(Q, dtype=float))
     R = np.eye(m) if R is None else np.atleast_2d(np.asarray(R, dtype=float))
@@ -56,16 +56,16 @@ def lqr(sys, Q=None, R=None, *, x_star=None, u_star=None) -> LinearFeedback:
     return LinearFeedback(jnp.asarray(K), x_star, u_star, jnp.asarray(P))
 
 
-def quadratic_lyapunov(sys, ctrl, Q=None, *, x_star=None):
+def quadratic_lyapunov(system, ctrl, Q=None, *, x_star=None):
     """``P`` with ``A_clᵀP + P A_cl = −Q`` for the closed loop linearised at ``x*``
     (``A_cl = ∂b(x, ctrl(0, x))/∂x``, SciPy's ``solve_continuous_lyapunov``), so that
     ``V = (x − x*)ᵀP(x − x*)`` is a Lyapunov function of the linearisation. A
     ``ValueError`` when ``A_cl`` is not Hurwitz."""
     from scipy.linalg import solve_continuous_lyapunov
 
-    n = sys.state_dim
+    n = system.state_dim
     x_star = jnp.zeros((n,)) if x_star is None else jnp.asarray(x_star, dtype=float)
-    A = np.asarray(jax.jacfwd(lambda x: sys.drift(0.0, x, ctrl(0.0, x)))(x_star))
+    A = np.asarray(jax.jacfwd(lambda x: system.drift(0.0, x, ctrl(0.0, x)))(x_star))
     eig = np.linalg.eigvals(A)
     if eig.real.max() >= 0:
         raise ValueError(f"quadratic_lyapunov: the linearised closed loop is not stable "

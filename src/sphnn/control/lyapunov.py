@@ -1,8 +1,8 @@
 """Lyapunov verification in expectation (arXiv:2509.06674, §6: "the expected value of
 the Lyapunov function decreases over time").
 
-:func:`lyapunov_check` evaluates the Itô generator ``LV`` (paper eq.
-``eq:ito_generator``, :func:`sphnn.generator`) on sampled states of a region, fits the
+[`lyapunov_check`][sphnn.control.lyapunov.lyapunov_check] evaluates the Itô generator ``LV`` (paper
+eq. (50), [`sphnn.generator`][sphnn.generator]) on sampled states of a region, fits the
 tightest ``(c, d)`` with ``LV ≤ −cV + d`` there, and checks the consequence
 
     E V(X_t) ≤ e^{−ct} E V(X_0) + d/c
@@ -33,7 +33,7 @@ from ..calculus import generator
 
 @dataclass(frozen=True)
 class LyapunovReport:
-    """The outcome of :func:`lyapunov_check`.
+    """The outcome of [`lyapunov_check`][sphnn.control.lyapunov.lyapunov_check].
 
     ``c``, ``d``: the fitted decrease rate and noise floor of ``LV ≤ −cV + d`` on the
     sampled region; ``level = d/c`` (``0`` when ``d = 0``). ``holds``: the Monte Carlo
@@ -114,25 +114,27 @@ def lyapunov_check(closed, V: Callable | None = None, *, region=None, states=Non
                    c: float | None = None, rtol: float = 0.01,
                    simulate_fn: Callable | None = None, traj=None) -> LyapunovReport:
     """Verify ``LV ≤ −cV + d`` and ``E V(X_t) ≤ e^{−ct}E V(X_0) + d/c`` for the
-    closed loop ``closed`` (a :class:`sphnn.PHS`, e.g. from
-    :func:`sphnn.control.closed_loop`).
+    closed loop ``closed`` (a [`sphnn.PHS`][sphnn.PHS], e.g. from
+    [`sphnn.control.closed_loop`][sphnn.control.closed_loop]).
 
-    Parameters
-    ----------
-    V: the Lyapunov function (default: the closed loop's storage ``closed.hamiltonian``).
-    region: ``(low, high)`` box to sample ``n_states`` states from (with ``key``), or
-        ``states`` ``(k, n)`` given.
-    c: fix the rate and fit ``d`` only.
-    x0, t1, dt, n_paths: the Monte Carlo part (``x0``: ``(n,)`` or ``(P, n)``;
-        ``key`` draws the paths). Without ``t1`` only the generator fit is made.
-    control: an input for ``closed`` (``None``: its own default input).
-    confidence: level of the simultaneous bands ``mean ± z s/√P`` over the ``T`` saved
-        times (Bonferroni: ``z = Φ⁻¹(1 − (1 − confidence)/(2T))``).
-    rtol: relative allowance on the bound for the time-discretisation bias of the
-        scheme (the paths are of the discrete chain, whose law differs by ``O(dt)``).
-    simulate_fn: replaces :func:`sphnn.simulate` (same signature), e.g. a sampled-data run.
-    traj: paths already simulated (a :class:`sphnn.Trajectory` or :class:`sphnn.Solution`
-        of ``closed``, paths it was not fitted on) instead of simulating them here.
+    **Parameters**
+
+    - `V`: the Lyapunov function (default: the closed loop's storage ``closed.hamiltonian``).
+    - `region`: ``(low, high)`` box to sample ``n_states`` states from (with ``key``), or
+      ``states`` ``(k, n)`` given.
+    - `c`: fix the rate and fit ``d`` only.
+    - `x0`, `t1`, `dt`, `n_paths`: the Monte Carlo part (``x0``: ``(n,)`` or ``(P, n)``;
+      ``key`` draws the paths). Without ``t1`` only the generator fit is made.
+    - `control`: an input for ``closed`` (``None``: its own default input).
+    - `confidence`: level of the simultaneous bands ``mean ± z s/√P`` over the ``T`` saved
+      times (Bonferroni: ``z = Φ⁻¹(1 − (1 − confidence)/(2T))``).
+    - `rtol`: relative allowance on the bound for the time-discretisation bias of the
+      scheme (the paths are of the discrete chain, whose law differs by ``O(dt)``).
+    - `simulate_fn`: replaces [`sphnn.simulate`][sphnn.simulate.simulate] (same signature), e.g.
+      a sampled-data run.
+    - `traj`: paths already simulated (a [`sphnn.Trajectory`][sphnn.Trajectory] or
+      [`sphnn.Solution`][sphnn.Solution] of ``closed``, paths it was not fitted on) instead of
+      simulating them here.
     """
     V = closed.hamiltonian if V is None else V
     if not 0 < confidence < 1:

@@ -9,7 +9,7 @@ that no matching PDE has to be solved. Here (in the SPHS setting)
 - the feedback is ``u_θ = −K(x) + μ_θ(x)`` with ``K`` the deterministic design and the
   learned compensation ``μ_θ(x) = −κ_θ(x) G(x)ᵀ∇V_θ(x)``, ``0 ≤ κ_θ ≤ κ_max`` — damping
   along the output direction of ``V_θ`` (the structure of the derived ``μ`` of
-  :mod:`sphnn.control.compensation`, with a learned gain);
+  [`sphnn.control.compensation`][sphnn.control.compensation], with a learned gain);
 - the loss is the decrease condition in expectation with the full Itô term,
 
       ℓ(θ) = E_{σ, x} [ max(0, L^σ_{u_θ} V_θ(x) + c V_θ(x) − d_σ) ] + λ E|μ_θ(x)|²,
@@ -17,10 +17,10 @@ that no matching PDE has to be solved. Here (in the SPHS setting)
 
   over states sampled in a region and the noise levels ``σ`` of the training set;
   ``d_σ = (1 + margin) s_σ(x*)`` is the noise injection at the target, which no
-  feedback can remove (:mod:`sphnn.control.compensation`).
+  feedback can remove ([`sphnn.control.compensation`][sphnn.control.compensation]).
 
 The result is then verified on paths it was not trained on by
-:func:`sphnn.control.lyapunov_check`.
+[`sphnn.control.lyapunov_check`][sphnn.control.lyapunov_check].
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ class NeuralLyapunov(eqx.Module):
 class GradientFieldController(Controller):
     """``u_θ = −K(x) + μ_θ(x)``, ``μ_θ = −κ_θ(x) G(x)ᵀ∇V_θ(x)`` (module docstring)."""
 
-    sys: eqx.Module
+    system: eqx.Module
     base: Controller
     V: NeuralLyapunov
     gain_net: eqx.nn.MLP
@@ -78,21 +78,22 @@ class GradientFieldController(Controller):
         return self.kappa_max * jax.nn.sigmoid(self.gain_net(x - self.V.x_star)[0])
 
     def mu(self, t, x):
-        y_V = self.sys.G_at(x).T @ jax.grad(self.V)(x)
+        y_V = self.system.G_at(x).T @ jax.grad(self.V)(x)
         return -self.kappa(x) * y_V
 
     def __call__(self, t, x):
         return self.base(t, x) + self.mu(t, x)
 
 
-def gradient_field_controller(sys, base: Controller, P0, *, key, kappa_max: float = 1.0,
+def gradient_field_controller(system, base: Controller, P0, *, key, kappa_max: float = 1.0,
                               width: int = 32, x_star=None) -> GradientFieldController:
-    """An untrained :class:`GradientFieldController` (``V_θ ≈ zᵀP₀z``, ``κ_θ ≈ 0.05 κ_max``)."""
+    """An untrained [`GradientFieldController`][sphnn.control.neural.GradientFieldController] (``V_θ
+    ≈ zᵀP₀z``, ``κ_θ ≈ 0.05 κ_max``)."""
     k1, k2 = jax.random.split(key)
     V = NeuralLyapunov(P0, x_star, width=width, key=k1)
-    gain = eqx.nn.MLP(sys.state_dim, 1, width, 2, activation=jnp.tanh, key=k2)
+    gain = eqx.nn.MLP(system.state_dim, 1, width, 2, activation=jnp.tanh, key=k2)
     gain = eqx.tree_at(lambda m: m.layers[-1].bias, gain, jnp.full((1,), -3.0))
-    return GradientFieldController(sys, base, V, gain, float(kappa_max))
+    return GradientFieldController(system, base, V, gain, float(kappa_max))
 
 
 def decrease_loss(ctrl: GradientFieldController, systems, xs, c: float, margin: float = 0.1,
@@ -101,11 +102,11 @@ def decrease_loss(ctrl: GradientFieldController, systems, xs, c: float, margin: 
     (one per noise level) ``systems``. Returns ``(loss, violation fraction)``."""
     x_star = ctrl.V.x_star
     total, frac = 0.0, 0.0
-    for sys in systems:
-        L = generator(sys, ctrl.V)
-        d = (1.0 + margin) * jnp.maximum(noise_injection(sys, ctrl.V, 0.0, x_star), 0.0)
+    for system in systems:
+        L = generator(system, ctrl.V)
+        d = (1.0 + margin) * jnp.maximum(noise_injection(system, ctrl.V, 0.0, x_star), 0.0)
 
-        def one(x, L=L, d=d, sys=sys):
+        def one(x, L=L, d=d, system=system):
             u = ctrl(0.0, x)
             return L(0.0, x, u) + c * ctrl.V(x) - d, jnp.sum(ctrl.mu(0.0, x) ** 2)
 

@@ -78,13 +78,22 @@ def sample_paths(path, t, paths: dict, *, coords=(0, 1), labels=("r [m]", "θ [r
 
 
 def success_vs_sigma(path, sigmas, rates: dict, *, threshold: float = 0.95,
-                     title: str) -> Path:
+                     title: str, intervals: dict | None = None) -> Path:
+    """``rates[label]`` per σ; ``intervals[label]`` (optional): ``(lo, hi)`` per σ, drawn
+    as error bars (e.g. Wilson 95 % intervals)."""
     fig, ax = plt.subplots(figsize=(6.0, 4.0), constrained_layout=True)
     styles = [("o", "-", 9), ("s", "--", 7), ("^", "-.", 7), ("x", ":", 9), ("D", "-", 5)]
     for i, (label, values) in enumerate(rates.items()):
         marker, ls, ms = styles[i % len(styles)]
-        ax.plot(sigmas, values, marker=marker, ls=ls, ms=ms, mfc="none", mew=1.5, label=label)
+        yerr = None
+        if intervals and label in intervals:
+            lo, hi = np.asarray(intervals[label], float).T
+            yerr = np.stack([np.asarray(values) - lo, hi - np.asarray(values)])
+        ax.errorbar(sigmas, values, yerr=yerr, marker=marker, ls=ls, ms=ms, mfc="none",
+                    mew=1.5, capsize=3, label=label)
     ax.axhline(threshold, color="0.3", ls="--", lw=1, label=f"{threshold:.0%}")
+    if intervals:
+        ax.plot([], [], " ", label="bars: 95 % intervals (Wilson)")
     ax.set_xlabel("noise level σ (torque and ball momentum)")
     ax.set_ylabel("success rate (in the target set at t1)")
     low = min(min(v) for v in rates.values())

@@ -37,8 +37,10 @@ DEFAULTS = {
     "r": 1.0,               # lqr: R
     "rho": None,            # lqr_mu: ρ of μ = −ρ s(x) y (None: ρ s(x*) = the largest
                             # damping gain the explicit step keeps stable, 1.5/(dt ∂²V/∂p²))
-    "generations": 20,      # cmaes
+    "generations": 40,      # cmaes
     "population": 16,       # cmaes
+    "std_init": 0.5,        # cmaes: initial step size in log-gain
+    "cmaes_r": 0.01,        # cmaes: the fitness's weight R of u²
     "train_paths": 64,      # cmaes: paths per noise level in the fitness
     "nn_steps": 150,        # nn: optimiser steps
     "nn_c": 8.0,            # nn: the decrease rate c of the training condition
@@ -77,10 +79,10 @@ class Target:
         return ok
 
 
-def target_set(name: str, sys, x_star) -> Target:
-    n = sys.state_dim
+def target_set(name: str, system, x_star) -> Target:
+    n = system.state_dim
     if name == "ball_and_beam":
-        L = float(dict(sys.params)["beam_length"])
+        L = float(dict(system.params)["beam_length"])
         tol = jnp.array([0.05, 0.1, jnp.inf, jnp.inf])
         return Target("|r| ≤ 0.05 m and |θ| ≤ 0.1 rad at t1, and |r| ≤ beam_length/2 "
                       "(ball on the beam) at every saved time", jnp.zeros(4), tol, L)
@@ -105,6 +107,17 @@ def initial_states(name: str, params: dict, n_paths: int, key, spread: float):
     return jnp.broadcast_to(x0, (n_paths, x0.shape[0])), f"x₀ = {np.asarray(x0).tolist()}"
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson's score interval for a success probability (default 95 %): unlike
+    ``p̂ ± z·s.e.`` it stays inside [0, 1] and keeps its coverage near p = 1."""
+    if n <= 0:
+        raise ValueError(f"wilson_interval: n must be ≥ 1, got {n}")
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def _shift(V, x_star):
     V0 = V(x_star)
     return lambda x: V(x) - V0
@@ -117,21 +130,30 @@ def build_controller(name: str, kind: str, params: dict, sigma: float, settings:
     if kind not in CONTROLLERS:
         raise ValueError(f"unknown controller {kind!r}; expected one of {list(CONTROLLERS)}")
     s = {**DEFAULTS, **settings}
-    sys = registry.get(name, **noise_params(name, sigma, params))
-    n = sys.state_dim
+    system = registry.get(name, **noise_params(name, sigma, params))
+    n = system.state_dim
     levels = tuple(levels) if levels is not None else (
         (0.0, 0.5 * sigma, sigma) if sigma else (0.0,))
     info = {"kind": kind}
     x_star = jnp.zeros((n,))
     if kind == "damping":
-        ctrl = damping_injection(sys, s["gain"])
-        V = _shift(closed_loop(sys, ctrl).hamiltonian, x_star)
+        # Damping injection only removes energy: the target must already be a strict
+        # minimum of H, or H is no Lyapunov function of the closed loop.
+        low = float(jnp.linalg.eigvalsh(jax.hessian(system.hamiltonian)(x_star))[0])
+        if low <= 0:
+            raise ValueError(
+                f"--controller damping on {name!r}: H has no strict minimum at the target "
+                f"x* = 0 (smallest eigenvalue of ∇²H(x*) is {low:.3g}), so damping injection "
+                "cannot stabilise it and H is no Lyapunov function; use --controller lqr, "
+                "lqr_mu, nn or cmaes (or ida where its matching condition holds)")
+        ctrl = damping_injection(system, s["gain"])
+        V = _shift(closed_loop(system, ctrl).hamiltonian, x_star)
         return ctrl, V, x_star, info
     if kind == "ida":
         d = n // 2
         q_star = jnp.broadcast_to(jnp.asarray(s["q_star"], float), (d,))
         phi = lambda q: 0.5 * s["k_d"] * jnp.sum((q - q_star) ** 2)
-        ctrl = potential_shaping(sys, phi, s["gain"])
+        ctrl = potential_shaping(system, phi, s["gain"])
         H_d = ctrl.H_d
         x_star = jnp.concatenate([q_star, jnp.zeros((n - d,))])
         for _ in range(20):  # the rest point of H_d (Newton from q*)
@@ -147,16 +169,16 @@ def build_controller(name: str, kind: str, params: dict, sigma: float, settings:
     if kind == "lqr_mu":
         rho = s["rho"]
         if rho is None:
-            s0 = float(noise_injection(sys, base.lyapunov, 0.0, x_star))
+            s0 = float(noise_injection(system, base.lyapunov, 0.0, x_star))
             rho = _kappa_max(base, s) / s0 if s0 > 0 else 0.0
-        ctrl = base + stochastic_compensation(sys, base.lyapunov, float(rho))
+        ctrl = base + stochastic_compensation(system, base.lyapunov, float(rho))
         info["rho"] = float(rho)
         return ctrl, base.lyapunov, x_star, info
     train_systems = [registry.get(name, **noise_params(name, lv, params)) for lv in levels]
     info["training_noise_levels"] = list(levels)
     if kind == "nn":
         kmax = _kappa_max(base, s)
-        ctrl = gradient_field_controller(sys, base, base.P, key=jax.random.fold_in(key, 11),
+        ctrl = gradient_field_controller(system, base, base.P, key=jax.random.fold_in(key, 11),
                                          kappa_max=kmax)
         region = _training_region(name, params, n, s["spread"])
         ctrl, hist = train_gradient_field(ctrl, train_systems, region,
@@ -173,13 +195,15 @@ def build_controller(name: str, kind: str, params: dict, sigma: float, settings:
     if name == "ball_and_beam":
         half = 0.5 * float(params.get("beam_length", 1.0))
         penalty = lambda x: 1e3 * jax.nn.relu(jnp.abs(x[0]) - half) ** 2
-    Q = jnp.diag(jnp.array([10.0, 1.0, 0.1, 0.1])) if name == "ball_and_beam" else None
+    # ball_and_beam: r and θ weighted by 1/tol² of the target set (|r| ≤ 0.05, |θ| ≤ 0.1)
+    Q = jnp.diag(jnp.array([400.0, 100.0, 0.1, 0.1])) if name == "ball_and_beam" else None
     cost = expected_cost(train_systems, x0, float(s.get("t_train", 8.0)),
                          float(s.get("dt", 0.01)), key=jax.random.fold_in(key, 22), Q=Q,
-                         R=0.1, penalty=penalty, save_every=10)
+                         R=float(s["cmaes_r"]), penalty=penalty, save_every=10)
     ctrl, hist = tune_cmaes(cost, scaled_gain(base), lambda c: c.theta,
                             key=jax.random.fold_in(key, 23), generations=int(s["generations"]),
-                            population=int(s["population"]), log=log)
+                            population=int(s["population"]),
+                            std_init=float(s["std_init"]), log=log)
     info.update(tuned_gain=np.asarray(ctrl.K).tolist(), history=hist)
     P = quadratic_lyapunov(train_systems[0], ctrl)
     V = lambda x: x @ P @ x
@@ -200,21 +224,23 @@ def _training_region(name, params, n, spread):
     return (-jnp.ones(n), jnp.ones(n))
 
 
-def evaluate(sys, ctrl, V, x0, t1: float, dt: float, *, key, target: Target,
+def evaluate(system, ctrl, V, x0, t1: float, dt: float, *, key, target: Target,
              control_period=None, save_every: int = 10, n_states: int = 4096,
-             fit_on: str = "visited"):
+             fit_on: str = "visited", pilot_paths: int = 256):
     """Simulate the closed loop from ``x0`` and verify ``E V``: returns
     ``(metrics, report, solution)``.
 
     ``fit_on="visited"``: ``(c, d)`` are fitted on ``n_states`` states visited by an
     independent pilot run (other key, same initial law), jittered by 2 % of their range;
     ``"box"``: on the box around the visited states, enlarged by 10 % (looser: its
-    corners are states no path comes near). The Monte Carlo check then runs on fresh
-    paths."""
+    corners are states no path comes near). The pilot runs the first ``pilot_paths``
+    initial states. The Monte Carlo check then runs on fresh paths from all of ``x0``;
+    ``success_ci95`` is Wilson's 95 % interval of the success rate."""
     if fit_on not in ("visited", "box"):
         raise ValueError(f"fit_on must be 'visited' or 'box', got {fit_on!r}")
-    pilot = solve(sys, x0, t1, dt, key=jax.random.fold_in(key, 7), control=ctrl,
-                  control_period=control_period, save_every=save_every, keep_increments=False)
+    pilot = solve(system, x0[:pilot_paths], t1, dt, key=jax.random.fold_in(key, 7),
+                  control=ctrl, control_period=control_period, save_every=save_every,
+                  keep_increments=False)
     xp = np.asarray(pilot.x)
     xp = xp[np.all(np.isfinite(xp), axis=(1, 2))].reshape(-1, xp.shape[-1])
     lo, hi = xp.min(0), xp.max(0)
@@ -226,11 +252,11 @@ def evaluate(sys, ctrl, V, x0, t1: float, dt: float, *, key, target: Target,
                                                            0, 2**31 - 1)))
         pick = xp[rng.integers(0, xp.shape[0], n_states)]
         states = jnp.asarray(pick + 0.02 * (hi - lo) * rng.standard_normal(pick.shape))
-    sol = solve(sys, x0, t1, dt, key=key, control=ctrl, control_period=control_period,
+    sol = solve(system, x0, t1, dt, key=key, control=ctrl, control_period=control_period,
                 save_every=save_every, keep_increments=False)
     x = np.asarray(sol.x)
     finite = np.all(np.isfinite(x), axis=(1, 2))
-    closed = closed_loop(sys, ctrl)
+    closed = closed_loop(system, ctrl)
     report = lyapunov_check(closed, V, region=region, states=states,
                             key=jax.random.fold_in(key, 99), n_states=n_states, traj=sol)
     ok = target.success(x)
@@ -240,6 +266,8 @@ def evaluate(sys, ctrl, V, x0, t1: float, dt: float, *, key, target: Target,
                            + 0.5 * h * (np.sum(u[:, 0] ** 2, -1) + np.sum(u[:, -1] ** 2, -1))))
     metrics = {
         "success_rate": float(ok.mean()),
+        "success_ci95": list(wilson_interval(int(ok.sum()), int(ok.size))),
+        "paths": int(ok.size),
         "expected_V_final": report.details["expected_V_final"],
         "expected_V_bound": report.details["expected_V_bound_final"],
         "c": report.c, "d": report.d, "level_d_over_c": report.level,
@@ -274,21 +302,21 @@ def run_control(name: str, kind: str, *, params: dict, settings: dict, sigma: fl
     key = jax.random.key(seed)
     ctrl, V, x_star, info = build_controller(name, kind, params, sigma, settings,
                                              key=jax.random.fold_in(key, 1), log=log)
-    sys = registry.get(name, **noise_params(name, sigma, params))
+    system = registry.get(name, **noise_params(name, sigma, params))
     x0, x0_text = initial_states(name, params, paths, jax.random.fold_in(key, 2),
                                  float({**DEFAULTS, **settings}["spread"]))
-    target = target_set(name, sys, x_star)
+    target = target_set(name, system, x_star)
     n_steps = round(t1 / dt)
     save_every = max(1, n_steps // 200)
     while n_steps % save_every:
         save_every -= 1
-    metrics, report, sol = evaluate(sys, ctrl, V, x0, t1, dt, key=jax.random.fold_in(key, 3),
+    metrics, report, sol = evaluate(system, ctrl, V, x0, t1, dt, key=jax.random.fold_in(key, 3),
                                     target=target, save_every=save_every,
                                     control_period=settings.get("control_period"))
     out.mkdir(parents=True, exist_ok=True)
     figures = cplots.single_run(out / "figures", sol, report, name=name, kind=kind)
     history = info.pop("history", None)
-    config = {"system": name, "params": dict(sys.params), "controller": kind,
+    config = {"system": name, "params": dict(system.params), "controller": kind,
               "controller_info": info, "settings": {**DEFAULTS, **settings}, "sigma": sigma,
               "paths": paths, "t1": t1, "dt": dt, "seed": seed, "save_every": save_every,
               "initial_states": x0_text, "target_set": target.description,

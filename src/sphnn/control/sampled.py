@@ -22,13 +22,13 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 
-def sampling_energy(sys, traj, ctrl: Callable, V: Callable | None = None
+def sampling_energy(system, traj, ctrl: Callable, V: Callable | None = None
                     ) -> Float[Array, "P T"]:
     """Cumulative ``∫ ∇VᵀG(u_held − β) dt`` per path and saved time (module docstring),
-    by left-point sums over the saved intervals of ``traj`` (a :class:`sphnn.Trajectory`
-    or :class:`sphnn.Solution` whose ``u`` is the held input; save every step for a fine
-    sum). ``V`` defaults to ``sys.hamiltonian``."""
-    V = sys.hamiltonian if V is None else V
+    by left-point sums over the saved intervals of ``traj`` (a
+    [`sphnn.Trajectory`][sphnn.Trajectory] or [`sphnn.Solution`][sphnn.Solution] whose ``u`` is the
+    held input; save every step for a fine sum). ``V`` defaults to ``system.hamiltonian``."""
+    V = system.hamiltonian if V is None else V
     if traj.u is None:
         raise ValueError("sampling_energy: the trajectory carries no input u")
     t = jnp.asarray(traj.t)
@@ -36,7 +36,7 @@ def sampling_energy(sys, traj, ctrl: Callable, V: Callable | None = None
     u = jnp.asarray(traj.u, x.dtype)
 
     def one(tk, xk, uk):
-        y = sys.G_at(xk).T @ jax.grad(V)(xk)
+        y = system.G_at(xk).T @ jax.grad(V)(xk)
         return jnp.vdot(y, uk - jnp.reshape(ctrl(tk, xk), uk.shape))
 
     per = jax.vmap(jax.vmap(one, in_axes=(0, 0, 0)), in_axes=(None, 0, 0))(t, x, u)

@@ -10,12 +10,15 @@ with *common random numbers*: the initial states and Brownian increments are dra
 and shared by every candidate, so differences between candidates are not sampling noise.
 Two tuners minimise the same ``F``:
 
-- :func:`tune_cmaes`: CMA-ES (Hansen) from evosax, the population evaluated in one
-  ``vmap`` of :func:`sphnn.solve`;
-- :func:`tune_gradient`: Adam on ``∇F`` by reverse mode through :func:`sphnn.solve`
-  (checkpointed adjoint).
+- [`tune_cmaes`][sphnn.control.tuning.tune_cmaes]: CMA-ES (Hansen) from evosax, the population
+  evaluated in one ``vmap`` of [`sphnn.solve`][sphnn.solve.solve];
+- [`tune_gradient`][sphnn.control.tuning.tune_gradient]: Adam on ``∇F`` by reverse mode through
+  [`sphnn.solve`][sphnn.solve.solve] (checkpointed adjoint).
 
-Both return the tuned controller and a history of fitness against wall time.
+Both return the tuned controller and a history of fitness against wall time. What they
+tune is named by ``where``: the gains of [`ScaledGain`][sphnn.control.tuning.ScaledGain] (``lambda
+c: c.theta``) or the weights of a small network added to a design,
+[`NetworkFeedback`][sphnn.control.tuning.NetworkFeedback] (``where=network_weights``).
 """
 
 from __future__ import annotations
@@ -52,9 +55,55 @@ class ScaledGain(Controller):
 
 
 def scaled_gain(design) -> ScaledGain:
-    """A :class:`ScaledGain` at ``θ = 0`` around a :class:`LinearFeedback` design."""
+    """A [`ScaledGain`][sphnn.control.tuning.ScaledGain] at ``θ = 0`` around a
+    [`LinearFeedback`][sphnn.control.LinearFeedback] design."""
     K0 = jnp.asarray(design.K)
     return ScaledGain(K0, jnp.zeros_like(K0), design.x_star, design.u_star)
+
+
+class NetworkFeedback(Controller):
+    """``u = β(t, x) + u_scale · [N_θ(z) − N_θ(0)]``, ``z = (x − x*) / x_scale``: a small
+    tanh network ``N_θ`` added to a design ``β`` (e.g. an LQR). Subtracting ``N_θ(0)``
+    keeps the target a rest point of the loop for every ``θ``; with the last layer
+    zero the network starts as the design itself. Its weights are what
+    [`tune_cmaes`][sphnn.control.tuning.tune_cmaes] /
+    [`tune_gradient`][sphnn.control.tuning.tune_gradient] tune with ``where=network_weights``."""
+
+    base: Controller
+    net: eqx.nn.MLP
+    x_star: Float[Array, " n"]
+    x_scale: Float[Array, " n"]
+    u_scale: float = eqx.field(static=True)
+
+    def __call__(self, t, x):
+        z = (x - self.x_star) / self.x_scale
+        return self.base(t, x) + self.u_scale * (self.net(z) - self.net(jnp.zeros_like(z)))
+
+
+def network_feedback(base: Controller, n: int, m: int, *, key, width: int = 8,
+                     depth: int = 1, x_star=None, x_scale=None,
+                     u_scale: float = 1.0) -> NetworkFeedback:
+    """A `NetworkFeedback` around ``base`` for ``n`` states and ``m`` inputs:
+    ``depth`` hidden tanh layers of ``width`` (``(n + 1)·width + (width + 1)·m``
+    weights for ``depth = 1``), the output layer zero (so ``u = β`` at the start)."""
+    if width < 1 or depth < 1:
+        raise ValueError(f"network_feedback: width and depth must be ≥ 1, got {width}, {depth}")
+    net = eqx.nn.MLP(n, m, width, depth, activation=jnp.tanh, key=key)
+    last = net.layers[-1]
+    net = eqx.tree_at(lambda mlp: (mlp.layers[-1].weight, mlp.layers[-1].bias), net,
+                      (jnp.zeros_like(last.weight), jnp.zeros_like(last.bias)))
+    x_star = jnp.zeros((n,)) if x_star is None else jnp.asarray(x_star, float)
+    x_scale = jnp.ones((n,)) if x_scale is None else jnp.asarray(x_scale, float)
+    if x_star.shape != (n,) or x_scale.shape != (n,) or not bool(jnp.all(x_scale > 0)):
+        raise ValueError(f"network_feedback: x_star and x_scale must be ({n},), x_scale > 0")
+    return NetworkFeedback(base, net, x_star, x_scale, float(u_scale))
+
+
+def network_weights(ctrl: NetworkFeedback) -> tuple:
+    """The ``where=`` of the tuners for a `NetworkFeedback`: every weight and bias
+    of its network (not the design, ``x*`` or the scales), as one flat tuple (the form
+    ``eqx.tree_at`` takes)."""
+    return tuple(a for layer in ctrl.net.layers for a in (layer.weight, layer.bias))
 
 
 class ExpectedCost(eqx.Module):
@@ -80,8 +129,8 @@ class ExpectedCost(eqx.Module):
     def per_level(self, ctrl) -> Array:
         out = []
         h = self.dt * self.save_every
-        for sys, inc in zip(self.systems, self.increments, strict=True):
-            sol = solve(sys, self.x0, self.t1, self.dt, control=ctrl, increments=inc,
+        for system, inc in zip(self.systems, self.increments, strict=True):
+            sol = solve(system, self.x0, self.t1, self.dt, control=ctrl, increments=inc,
                         save_every=self.save_every, keep_increments=False)
             z = sol.x - self.x_star
             run = jnp.einsum("ptn,nk,ptk->pt", z, self.Q, z)
@@ -99,7 +148,8 @@ class ExpectedCost(eqx.Module):
 
 def expected_cost(systems, x0, t1: float, dt: float, *, key, Q=None, R=None, x_star=None,
                   save_every: int = 10, cap: float = 1e3, penalty=None) -> ExpectedCost:
-    """Build :class:`ExpectedCost`, drawing the common increments from ``key``."""
+    """Build [`ExpectedCost`][sphnn.control.tuning.ExpectedCost], drawing the common increments from
+    ``key``."""
     systems = tuple(systems)
     if not systems:
         raise ValueError("expected_cost: give at least one system (one per noise level)")
@@ -185,8 +235,9 @@ def tune_cmaes(cost: Callable, ctrl, where: Callable, *, key, generations: int =
 def tune_gradient(cost: Callable, ctrl, where: Callable, *, steps: int = 60,
                   learning_rate: float = 0.05, log=None):
     """Minimise ``cost(ctrl)`` over ``where(ctrl)`` by Adam on gradients through
-    :func:`sphnn.solve`. Returns ``(best controller, history)`` as :func:`tune_cmaes`
-    (``evaluations`` counts cost-and-gradient evaluations)."""
+    [`sphnn.solve`][sphnn.solve.solve]. Returns ``(best controller, history)`` as
+    [`tune_cmaes`][sphnn.control.tuning.tune_cmaes] (``evaluations`` counts cost-and-gradient
+    evaluations)."""
     import optax
 
     theta, build = _split(ctrl, where)

@@ -14,6 +14,7 @@ from pathlib import Path
 from ..outputs import check_output_dir, staged_dir
 from .base import Claim, Context, Result
 from .report import write_experiment, write_index
+from .settings import Settings
 
 EXPERIMENTS: dict[str, str] = {
     "mass-spring": "mass_spring",
@@ -36,11 +37,32 @@ def resolve(name: str) -> list[str]:
     return [name]
 
 
+def settings_class(name: str):
+    """The experiment's declared settings (a frozen [`Settings`][sphnn.experiments.Settings]
+    dataclass), or ``None`` for one still on the ``ctx.setting(...)`` path."""
+    module = importlib.import_module(f".{EXPERIMENTS[name]}", __name__)
+    return getattr(module, "SETTINGS", None)
+
+
+def settings(name: str, profile: str = "quick", overrides: dict | None = None):
+    """Experiment ``name``'s settings for ``profile`` with ``overrides``
+    applied (unknown keys and values of the wrong type refused by name)."""
+    cls = settings_class(name)
+    if cls is None:
+        raise ValueError(f"experiment {name!r} declares no settings dataclass yet")
+    return cls.profile(profile).override(overrides)
+
+
 def known_settings(name: str) -> set[str]:
-    """The names an experiment reads with ``ctx.setting(...)`` (what ``--set`` may override)."""
+    """The settings ``--set`` may override: the fields of the experiment's
+    settings dataclass (or, on the compatibility path, the names it reads with
+    ``ctx.setting(...)``)."""
     import inspect
     import re
 
+    cls = settings_class(name)
+    if cls is not None:
+        return set(cls.names())
     module = importlib.import_module(f".{EXPERIMENTS[name]}", __name__)
     return set(re.findall(r'setting\(\s*"(\w+)"', inspect.getsource(module)))
 
@@ -53,7 +75,7 @@ def reproduce(name: str, out: str | Path = "runs", *, quick: bool = True, force:
     An existing ``out/NAME`` is never replaced unless ``force=True``: the check
     is made for every requested experiment before any of them runs.
     ``backend="ray"`` (or ``"auto"``) runs the experiments as parallel Ray jobs
-    (:func:`sphnn.fanout.map_jobs`); the metrics are the same as serially."""
+    ([`sphnn.fanout.map_jobs`][sphnn.fanout.map_jobs]); the metrics are the same as serially."""
     names = resolve(name)
     out = Path(out)
     existing = [n for n in names if (out / n).exists()]
@@ -67,6 +89,10 @@ def reproduce(name: str, out: str | Path = "runs", *, quick: bool = True, force:
         raise ValueError(f"--set: unknown setting(s) {unknown} for {', '.join(names)}; expected "
                          f"some of {sorted(set().union(*(known_settings(n) for n in names)))}")
     profile = "quick" if quick else "full"
+    for n in names:  # convert and check every value before any experiment runs
+        cls = settings_class(n)
+        if cls is not None:
+            cls.profile(profile).override(overrides, strict=False)
     known = ("config.json", "metrics.json", "report.md", "figures")
     for n in names:  # refuse a folder that cannot be replaced before any experiment runs
         check_output_dir(out / n, force=force, known=known)
@@ -91,13 +117,18 @@ def _run_one(n, *, out, force, known, profile, seed, overrides, progress) -> str
     # built in a temporary sibling, swapped in only on success (sphnn.outputs)
     with staged_dir(out / n, force=force, known=known,
                     command=f"sphnn reproduce {n}") as folder:
+        cls = settings_class(n)
+        declared = None if cls is None else cls.profile(profile).override(overrides,
+                                                                          strict=False)
         ctx = Context(name=n, out=folder, profile=profile, seed=seed,
-                      overrides=dict(overrides), progress=progress)
+                      overrides=dict(overrides), progress=progress, settings=declared)
         module = importlib.import_module(f".{EXPERIMENTS[n]}", __name__)
         start = time.perf_counter()
         result = module.run(ctx)
         result.config = {"experiment": n, "profile": profile, "seed": seed,
                          "overrides": dict(overrides), **result.config}
+        if declared is not None:
+            result.config["settings"] = declared.as_dict()
         result.metrics["wall_time_s"] = round(time.perf_counter() - start, 2)
         write_experiment(n, folder, result)
     folder = out / n
@@ -106,4 +137,5 @@ def _run_one(n, *, out, force, known, profile, seed, overrides, progress) -> str
             f"{result.metrics['wall_time_s']:.0f} s → {folder / 'report.md'}")
 
 
-__all__ = ["EXPERIMENTS", "Claim", "Context", "Result", "reproduce", "resolve"]
+__all__ = ["EXPERIMENTS", "Claim", "Context", "Result", "Settings", "reproduce", "resolve",
+           "settings", "settings_class"]

@@ -1,9 +1,9 @@
 """Experiment ``arm``: the 3-DOF robot arm, ``L_VER`` PHNN vs an MLP baseline (paper §5).
 
-System: :func:`sphnn.systems.robot_arm` with its defaults (three unit rods,
+System: [`sphnn.systems.robot_arm`][sphnn.systems.robot_arm] with its defaults (three unit rods,
 joint springs ``k = (4, 2, 1)``, no gravity, no damping): a conservative
 system, so the paper's ``L_VER`` model ``f_θ = J∇H_θ`` (an
-:class:`~sphnn.nn.HNN`, called "PHNN" in the paper and in the figures) can
+[`HNN`][sphnn.nn.HNN], called "PHNN" in the paper and in the figures) can
 represent it exactly.
 
 Data: ``n_traj`` trajectories from ``x₀ ~ U[−a, a]⁶`` on ``t ∈ [0, 20]``
@@ -22,11 +22,11 @@ motion is regular (the perturbation grows linearly).
 
 Training (the paper's ``L_VER = L_vf + λ_E L_E + L_roll``, a curriculum):
 ``steps_vf`` steps of ``L_vf + λ_E L_E`` (the rollout weight at 0, where
-:func:`sphnn.nn.ver_loss`'s own ramp starts) and then ``steps_roll`` steps
+[`sphnn.nn.ver_loss`][sphnn.nn.ver_loss]'s own ramp starts) and then ``steps_roll`` steps
 of the full ``L_VER`` with the one-period (``2π``) implicit-midpoint rollout
 at the data step ``Δt``. The one-period rollout costs ~20× a vector-field
 step, so the ramp inside one fit would spend the budget on a slowly learning
-objective. The MLP (:class:`~sphnn.nn.MLPField`, a black-box ``ẋ = f_θ(x)``)
+objective. The MLP ([`MLPField`][sphnn.nn.MLPField], a black-box ``ẋ = f_θ(x)``)
 gets the vector-field MSE ``L_vf`` for the same total number of steps.
 Validation curves are ``L_vf`` on the validation trajectories for both
 models (the one metric they share); the training curves are each model's own
@@ -46,165 +46,67 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
-import jax.numpy as jnp
 import numpy as np
 
 from .. import nn, plots
-from ..solve import solve
 from ..systems import robot_arm
 from .base import Claim, Context, Result
-
-PHNN_LABEL = "PHNN (J∇H_θ, L_VER)"
-MLP_LABEL = "MLP (L_vf)"
-TRUTH_LABEL = "ground truth"
-STYLES = {
-    TRUTH_LABEL: {"color": "k", "lw": 1.8},
-    PHNN_LABEL: {"color": "tab:blue", "lw": 1.2},
-    MLP_LABEL: {"color": "tab:orange", "lw": 1.2, "ls": "--"},
-}
-MID_LABEL = "PHNN, implicit midpoint at Δt"
-TRUE_MID_LABEL = "true field, implicit midpoint at Δt"
-STYLES.update({MID_LABEL: {"color": "tab:blue", "lw": 0.9, "ls": ":"},
-               TRUE_MID_LABEL: {"color": "0.45", "lw": 0.9, "ls": ":"}})
-CURVE_STYLES = {PHNN_LABEL: {"color": "tab:blue", "marker": "o"},
-                MLP_LABEL: {"color": "tab:orange", "marker": "s"}}
-
-
-# ------------------------------------------------------------------ training
-def merge_histories(first: dict, second: dict) -> dict:
-    """``second`` appended to ``first`` with its steps and times shifted."""
-    s0 = first["step"][-1] if first["step"] else 0
-    t0 = first["time"][-1] if first["time"] else 0.0
-    out = {k: list(v) for k, v in first.items() if isinstance(v, list)}
-    for k in out:
-        extra = list(second.get(k, []))
-        if k == "step":
-            extra = [s + s0 for s in extra]
-        elif k == "time":
-            extra = [t + t0 for t in extra]
-        out[k] += extra
-    return out
+from .helpers import (
+    CURVE_STYLES,
+    MID_LABEL,
+    MLP_LABEL,
+    PHNN_LABEL,
+    STYLES,
+    TRUE_MID_LABEL,
+    TRUTH_LABEL,
+    at,
+    best_val,
+    divergence,
+    first_step_below,
+    fit_mlp,
+    fit_ver,
+    mae_t,
+    midpoint_floor,
+    midpoint_rollouts,
+    phase_lag,
+    short_keys,
+    window_mean,
+)
+from .settings import Settings
 
 
-def fit_ver(model, train, val, *, lam_E: float, period: float, steps_vf: int, steps_roll: int,
-            lr: float, lr_roll: float, batch_size: int, n_rollouts: int, seed: int,
-            progress: bool) -> dict:
-    """Train with ``L_VER``: ``steps_vf`` steps without the rollout term, then
-    ``steps_roll`` steps of the full loss (validation: ``L_vf``).
+@dataclass(frozen=True)
+class ArmSettings(Settings):
+    """The settings of the robot arm: the defaults are the quick profile."""
 
-    Returns the final model (``model``: the last parameters of the rollout
-    phase, which selection by ``L_vf`` would undo), the model before the
-    rollout phase (``phase1``), the merged history and bookkeeping."""
-    vf_val = nn.qp_loss
-    r1 = nn.fit(model, train, nn.ver_loss(lam_E, rollout_weight=0.0), val_data=val,
-                val_loss=vf_val, steps=steps_vf, batch_size=batch_size, lr=lr,
-                eval_every=max(1, steps_vf // 20), seed=seed, progress=progress)
-    out = {"phase1": r1.model, "model": r1.model, "history": r1.history,
-           "train_time": r1.train_time, "stopped": [r1.stopped], "steps_vf": steps_vf,
-           "steps_roll": 0}
-    if steps_roll > 0:
-        r2 = nn.fit(r1.model, train,
-                    nn.ver_loss(lam_E, period=period, n_rollouts=n_rollouts, rollout_warmup=0.0),
-                    val_data=val, val_loss=vf_val, steps=steps_roll, batch_size=batch_size,
-                    lr=lr_roll, eval_every=max(1, steps_roll // 10), seed=seed + 1,
-                    progress=progress)
-        out.update(model=r2.last_model, history=merge_histories(r1.history, r2.history),
-                   train_time=r1.train_time + r2.train_time,
-                   stopped=[r1.stopped, r2.stopped], steps_roll=steps_roll)
-    return out
+    x0_range: float = 0.2
+    n_traj: int = 25
+    n_test: int = 8
+    t_train: float = 20.0
+    t_long: float = 120.0
+    dt: float = 0.05
+    width: int = 64
+    depth: int = 2
+    steps_vf: int = 12000
+    steps_roll: int = 300
+    lr: float = 3e-3
+    lr_roll: float = 3e-4
+    batch_size: int = 256
+    lam_E: float = 1.0
+    period: float = 2 * math.pi
+    n_rollouts: int = 4
+    chaos_x0_range: float = 0.5
 
-
-def fit_mlp(model, train, val, *, steps: int, lr: float, batch_size: int, seed: int,
-            progress: bool) -> dict:
-    """The baseline: ``L_vf`` (``qp_loss``) for ``steps`` steps, best validation model."""
-    r = nn.fit(model, train, nn.qp_loss, val_data=val, steps=steps, batch_size=batch_size,
-               lr=lr, eval_every=max(1, steps // 20), seed=seed, progress=progress)
-    return {"model": r.model, "history": r.history, "train_time": r.train_time,
-            "stopped": [r.stopped]}
+    @classmethod
+    def full(cls):
+        """The paper-sized profile."""
+        return cls(n_traj=50, n_test=16, width=128, steps_vf=40000, steps_roll=2000,
+                   batch_size=512, n_rollouts=8)
 
 
-# --------------------------------------------------------------- measurement
-def best_val(history) -> float:
-    v = np.asarray(history["val_loss"], float)
-    v = v[np.isfinite(v)]
-    return float(v.min()) if v.size else math.inf
-
-
-def first_step_below(history, level: float) -> int | None:
-    """The first evaluation step at which the validation loss is ≤ ``level``."""
-    for s, v in zip(history["step"], history["val_loss"], strict=True):
-        if np.isfinite(v) and v <= level:
-            return int(s)
-    return None
-
-
-def mae_t(x_true, x_pred) -> np.ndarray:
-    """``MAE(t)`` averaged over trajectories and components (non-finite → inf)."""
-    err = np.abs(np.asarray(x_true) - np.asarray(x_pred)).mean(axis=(0, 2))
-    return np.where(np.isfinite(err), err, np.inf)
-
-
-def at(t, values, when: float) -> float:
-    return float(np.asarray(values)[int(np.argmin(np.abs(np.asarray(t) - when)))])
-
-
-def window_mean(t, values, lo: float, hi: float) -> float:
-    t = np.asarray(t)
-    sel = (t >= lo - 1e-9) & (t <= hi + 1e-9)
-    return float(np.mean(np.asarray(values)[sel]))
-
-
-def phase_lag(t, y_true, y_pred, *, end: float, window: float, max_lag: float) -> float:
-    """Time shift ``s`` (|s| ≤ ``max_lag``) minimising ``mean (y_true(t) − y_pred(t + s))²``
-    over ``t ∈ [end − window, end]``: ``s > 0`` means the prediction lags behind."""
-    t = np.asarray(t)
-    y_true, y_pred = np.asarray(y_true), np.asarray(y_pred)
-    dt = float(t[1] - t[0])
-    k_max = max(1, int(round(max_lag / dt)))
-    hi = int(np.argmin(np.abs(t - end)))
-    lo = max(k_max, hi - int(round(window / dt)))
-    hi = min(hi, len(t) - 1 - k_max)
-    if hi <= lo or not np.all(np.isfinite(y_pred)):
-        return math.nan
-    shifts = np.arange(-k_max, k_max + 1)
-    errs = [np.mean((y_true[lo:hi + 1] - y_pred[lo + s:hi + 1 + s]) ** 2) for s in shifts]
-    return float(shifts[int(np.argmin(errs))] * dt)
-
-
-def midpoint_floor(system, data, period: float, n: int = 4) -> float:
-    """``L_roll`` of the *true* system: one-period implicit-midpoint rollouts
-    at the data step from the first ``n`` trajectories against the data."""
-    steps = min(max(1, round(period / data.dt)), data.n_times - 1)
-    k = min(n, data.n_traj)
-    pred = midpoint_rollouts(system, data.x[:k, 0], data.dt, steps)
-    err = jnp.mean(jnp.sum((pred - data.x[:k, : steps + 1]) ** 2, -1), axis=1)
-    return float(np.mean(np.asarray(err)))
-
-
-def midpoint_rollouts(system, x0, dt: float, steps: int) -> np.ndarray:
-    """Implicit-midpoint rollouts ``(P, steps + 1, n)`` of ``system``'s
-    noise-free flow at step ``dt`` (the integrator of ``L_roll``) from each row
-    of ``x0``."""
-    sol = solve(system.noise_free(), x0, steps * dt, dt, scheme="midpoint",
-                      keep_increments=False)
-    return np.asarray(sol.x)
-
-
-def divergence(system, x0, t1, dt, key, eps=1e-6):
-    """Mean |x(t) − x̃(t)| of the true flow from ``x0`` and ``x0 + eps``: the
-    intrinsic sensitivity (chaos) of the system, ``(T,)``."""
-    a = nn.generate(system, x0.shape[0], t1, dt, key=key, x0=x0)
-    b = nn.generate(system, x0.shape[0], t1, dt, key=key, x0=x0 + eps)
-    return np.asarray(a.t[0]), np.abs(np.asarray(a.x - b.x)).mean(axis=(0, 2))
-
-
-def short_keys(obj):
-    """Metrics keyed ``phnn`` / ``mlp`` instead of the figure labels."""
-    names = {PHNN_LABEL: "phnn", MLP_LABEL: "mlp"}
-    if isinstance(obj, dict):
-        return {names.get(k, k): short_keys(v) for k, v in obj.items()}
-    return obj
+SETTINGS = ArmSettings
 
 
 def _fmt(v) -> str:
@@ -219,23 +121,24 @@ def _ratio(a, b) -> float:
 
 # ----------------------------------------------------------------------- run
 def run(ctx: Context) -> Result:
-    amp = ctx.setting("x0_range", 0.2, 0.2)
-    n_traj = ctx.setting("n_traj", 25, 50)
-    n_test = ctx.setting("n_test", 8, 16)
-    t_train = ctx.setting("t_train", 20.0, 20.0)
-    t_long = ctx.setting("t_long", 120.0, 120.0)
-    dt = ctx.setting("dt", 0.05, 0.05)
-    width = ctx.setting("width", 64, 128)
-    depth = ctx.setting("depth", 2, 2)
-    steps_vf = ctx.setting("steps_vf", 12000, 40000)
-    steps_roll = ctx.setting("steps_roll", 300, 2000)
-    lr = ctx.setting("lr", 3e-3, 3e-3)
-    lr_roll = ctx.setting("lr_roll", 3e-4, 3e-4)
-    batch_size = ctx.setting("batch_size", 256, 512)
-    lam_E = ctx.setting("lam_E", 1.0, 1.0)
-    period = ctx.setting("period", 2 * math.pi, 2 * math.pi)
-    n_rollouts = ctx.setting("n_rollouts", 4, 8)
-    chaos_range = ctx.setting("chaos_x0_range", 0.5, 0.5)
+    s = ArmSettings.of(ctx)
+    amp = s.x0_range
+    n_traj = s.n_traj
+    n_test = s.n_test
+    t_train = s.t_train
+    t_long = s.t_long
+    dt = s.dt
+    width = s.width
+    depth = s.depth
+    steps_vf = s.steps_vf
+    steps_roll = s.steps_roll
+    lr = s.lr
+    lr_roll = s.lr_roll
+    batch_size = s.batch_size
+    lam_E = s.lam_E
+    period = s.period
+    n_rollouts = s.n_rollouts
+    chaos_range = s.chaos_x0_range
     rel_threshold = 0.05  # "nearly indistinguishable": relative MAE on [0, t_train] below 5 %
     low_threshold = 0.10  # "errors remain low": relative MAE at t_long below 10 %
     t_short = t_train

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import jax
 
+from .settings import Settings
+
 
 @dataclass(frozen=True)
 class Context:
@@ -21,6 +23,7 @@ class Context:
     seed: int = 0
     overrides: dict = field(default_factory=dict)
     progress: bool = False
+    settings: Settings | None = None  # the experiment's declared settings, overrides applied
 
     @property
     def figures(self) -> Path:
@@ -36,7 +39,9 @@ class Context:
         return jax.random.fold_in(jax.random.key(self.seed), index)
 
     def setting(self, name: str, quick, full):
-        """A profile-dependent setting that ``overrides`` may replace."""
+        """A profile-dependent setting that ``overrides`` may replace (the
+        compatibility path of experiments that declare no
+        [`Settings`][sphnn.experiments.Settings])."""
         if name in self.overrides:
             value = self.overrides[name]
             if isinstance(quick, int | float) and not isinstance(quick, bool):

@@ -3,18 +3,18 @@
 One noisy damped oscillator with a force port (``x = (q, p)``,
 ``H = kq²/2 + p²/2m``, damping ``c`` on ``p``, additive noise ``σ`` on ``p``,
 ``G = [0; 1]``: force in, velocity out) is excited by random-phase multisines
-and learned as a :class:`sphnn.nn.PortedPHNN`. The learned part is composed
-with known linear springs into rings and chains (:func:`sphnn.nn.spring_network`)
-of N = 8, 100 and 10⁴ parts that were never seen, and compared with the true
-networks: the true networks are linear with additive noise, so their law is
-the exact Gaussian (OU) law of :mod:`sphnn.moments`; the learned composites
+and learned as a [`sphnn.nn.PortedPHNN`][sphnn.nn.PortedPHNN]. The learned part is composed
+with known linear springs into rings and chains
+([`sphnn.nn.spring_network`][sphnn.nn.spring_network]) of N = 8, 100 and 10⁴ parts that were never
+seen, and compared with the true networks: the true networks are linear with additive noise, so
+their law is the exact Gaussian (OU) law of [`sphnn.moments`][sphnn.moments]; the learned composites
 (an MLP potential) are simulated by Monte Carlo.
 
 Also: one weight-tied part fitted on a whole ring's trajectories
-(:class:`sphnn.nn.NetworkModel`, N = 8), monolithic baselines (a
+([`sphnn.nn.NetworkModel`][sphnn.nn.NetworkModel], N = 8), monolithic baselines (a
 ``StochasticPHNN`` with learned skew ``J`` and an ``MLPField`` of the whole
-N = 100 state, trained on the N = 100 ring's own data with the same number
-of trajectories, optimiser steps and batch size), and the passivity of a
+N = 100 state, trained on the N = 100 ring's own data for the same wall time
+as the part's fit, with the part's batch size), and the passivity of a
 composite of coisotropic learned parts (``check_passivity(kind="msp")``).
 
 Anchor: Neary & Topcu, "Compositional learning of dynamical system models
@@ -73,9 +73,12 @@ def _part_model(width, key, *, coisotropic=False):
         # ε of the projection ĝĝᵀ = ∇H∇Hᵀ/(‖∇H‖² + ε): 1e-12 leaves cosines ~1e-7 near
         # H's minimum, above check_passivity's 1e-8
         opts.update(coisotropic=True, diffusion="full", noise_dim=1, init_noise=0.3, eps=1e-24)
-    else:
-        opts.update(noise_mask=[[0, 0], [0, 1]])
-    return nn.PortedPHNN(2, width=width, hamiltonian=nn.Separable("quadratic"), key=key, **opts)
+        return nn.PortedPHNN(2, width=width, hamiltonian=nn.Separable("quadratic"), key=key,
+                             **opts)
+    # quadratic energy with learned mass and stiffness plus an MLP correction: a plain tanh-MLP
+    # potential imitates ½kq² with force errors of a few % that bias the composite's mean
+    return nn.PortedPHNN(2, width=width, energy="mechanical", key=key,
+                         noise_mask=[[0, 0], [0, 1]], **opts)
 
 
 def _fit(model, data, steps, batch, seed, lam=1.0):
@@ -83,6 +86,16 @@ def _fit(model, data, steps, batch, seed, lam=1.0):
     return nn.fit(model, train, nn.transition_loss(lam), val_data=val, steps=steps,
                   batch_size=batch, lr=3e-3, eval_every=max(1, steps // 10), seed=seed,
                   progress=False)
+
+
+def _fit_for(model, data, seconds, batch, seed, *, lam, max_steps):
+    """Train for about ``seconds`` of wall time: the steps that fit in it at the
+    per-step time of a 20-step probe (after its compile), at most ``max_steps``."""
+    probe = nn.fit(model, data, nn.transition_loss(lam), steps=20, batch_size=batch, lr=3e-3,
+                   eval_every=10, seed=seed, progress=False)
+    per_step = max(1e-6, (probe.history["time"][1] - probe.history["time"][0]) / 10)
+    steps = int(min(max_steps, max(20, seconds / per_step)))
+    return _fit(model, data, steps, batch, seed, lam=lam), steps, per_step
 
 
 def _moments_mc(x):
@@ -136,8 +149,9 @@ def _diffusion_error(model_diff, true_sys, states):
 
 
 def run(ctx: Context) -> Result:
+    cpu0 = time.process_time()  # user + sys of every thread: the "minutes on 2 cores" figure
     k, m, c, sigma, kappa = 1.0, 1.0, 0.3, 0.3, 0.5
-    n_traj = ctx.setting("n_traj", 64, 256)
+    n_traj = ctx.setting("n_traj", 128, 256)
     t1 = ctx.setting("t1", 20.0, 40.0)
     dt_data = ctx.setting("dt_data", 0.02, 0.02)
     steps = ctx.setting("steps", 1500, 4000)
@@ -151,7 +165,7 @@ def run(ctx: Context) -> Result:
     net_N = ctx.setting("net_N", 8, 8)
     net_traj = ctx.setting("net_traj", 16, 64)
     net_steps = ctx.setting("net_steps", 600, 2000)
-    base_steps = ctx.setting("base_steps", 600, 2000)
+    base_steps = ctx.setting("base_steps", 20_000, 50_000)  # at most; they train for a time
     excitation = nn.Multisine(rms=1.0, f_min=0.02, f_max=0.5, n_freq=16)
     save_every = max(1, round(0.1 / dt))
     sub = max(1, round(dt_data / 0.01))  # simulation step 0.01 for the data
@@ -161,7 +175,7 @@ def run(ctx: Context) -> Result:
     true_part = oscillator(k, m, c, sigma)
     start = time.perf_counter()
     data = nn.generate(true_part, n_traj, t1, dt_data, key=ctx.key(0), excitation=excitation,
-                       substeps=sub, x0=nn.uniform(-1.0, 1.0))
+                       substeps=sub, scheme="heun", x0=nn.uniform(-1.0, 1.0))
     timings["part_data_s"] = time.perf_counter() - start
     start = time.perf_counter()
     fitted = _fit(_part_model(width, ctx.key(1)), data, steps, batch, ctx.seed)
@@ -202,6 +216,7 @@ def run(ctx: Context) -> Result:
     n8 = ring8.state_dim
     lo = np.concatenate([np.tile([-1.0, -1.0], net_N), np.full(net_N, -0.5)])
     net_data = nn.generate(ring8, net_traj, t1, dt_data, key=ctx.key(4), substeps=sub,
+                           scheme="heun",
                            x0=nn.uniform(jnp.asarray(lo), -jnp.asarray(lo)))
     start = time.perf_counter()
     tied = _fit(nn.NetworkModel(_part_model(width, ctx.key(5)), net_N, stiffness=kappa),
@@ -209,25 +224,31 @@ def run(ctx: Context) -> Result:
     timings["tied_fit_s"] = time.perf_counter() - start
     tied_part = tied.model.part.as_system()
 
-    # 5. monolithic baselines on the N = 100 ring's own data (same trajectories and steps)
+    # 5. monolithic baselines on the N = 100 ring's own data: as many trajectories, of the same
+    #    duration and sampling, as the tied fit (each 100× the part-time of a single-part one),
+    #    trained for the wall time of the part's fit, batch as the part's
     ringN = nn.spring_network(true_part, mid_N, stiffness=kappa)
     nN = ringN.state_dim
     loN = np.concatenate([np.tile([-1.0, -1.0], mid_N), np.full(mid_N, -0.5)])
     uN = nn.uniform(jnp.asarray(loN), -jnp.asarray(loN))
-    dataN = nn.generate(ringN, net_traj, t1, dt_data, key=ctx.key(6), substeps=sub, x0=uN)
-    test = nn.generate(ringN, 4, t1, dt_data, key=ctx.key(7), substeps=sub, x0=uN)
+    dataN = nn.generate(ringN, net_traj, t1, dt_data, key=ctx.key(6), substeps=sub,
+                        scheme="heun", x0=uN)
+    test = nn.generate(ringN, 4, t1, dt_data, key=ctx.key(7), substeps=sub, scheme="heun",
+                       x0=uN)
     states = jnp.asarray(test.x[:, ::10].reshape(-1, nN))
     baselines = {
         "monolithic pHNN": nn.StochasticPHNN(nN, width=width, J="learned", key=ctx.key(8)),
         "monolithic MLP": nn.MLPField(nN, width=width, key=ctx.key(9)),
     }
-    base_fit, base_time = {}, {}
+    base_fit, base_time, base_steps_done = {}, {}, {}
     for name, model in baselines.items():
         start = time.perf_counter()
         # drift only (λ = 0): the covariance term of a 300 × 300 Σ costs B·n³ per step
-        base_fit[name] = _fit(model, dataN, base_steps, max(64, batch // 8), ctx.seed,
-                              lam=0.0).model
-        base_time[name] = time.perf_counter() - start
+        res, base_steps_done[name], _ = _fit_for(model, dataN, timings["part_fit_s"], batch,
+                                                 ctx.seed, lam=0.0, max_steps=base_steps)
+        base_fit[name] = res.model
+        base_time[name] = res.train_time
+        timings[f"{name} (probe + fit)"] = time.perf_counter() - start
     composed = nn.spring_network(learned, mid_N, stiffness=kappa)
     composed_tied = nn.spring_network(tied_part, mid_N, stiffness=kappa)
     errs = {
@@ -240,7 +261,8 @@ def run(ctx: Context) -> Result:
         f"weight-tied (ring-{net_N} data)": _diffusion_error(composed_tied.diffusion, ringN,
                                                             states),
     }
-    best_base = min(errs["monolithic pHNN"], errs["monolithic MLP"])
+    best_name = min((nm for nm in errs if nm.startswith("monolithic")), key=errs.get)
+    best_base = errs[best_name]
     ratio = errs["composed (single-part data)"] / best_base
 
     # 6. passivity of a composite of coisotropic learned parts
@@ -308,8 +330,13 @@ def run(ctx: Context) -> Result:
         Claim(f"composed error at N = {mid_N} ≤ ½ the monolithic baselines'",
               "at most half",
               f"ratio {ratio:.3f} (composed {errs['composed (single-part data)']:.3f}"
-              f", best monolithic {best_base:.3f})", ratio <= 0.5,
-              "relative RMS drift error on held-out ring states; same trajectories and steps"),
+              f", best monolithic: {best_name} {best_base:.3f})", ratio <= 0.5,
+              f"relative RMS drift error on held-out ring states; monolithic data: {net_traj} "
+              f"ring-{mid_N} trajectories over [0, {t1:g}] ({net_traj * mid_N / n_traj:.0f}× the "
+              f"part-time of the {n_traj} single-part ones); training wall time "
+              f"{timings['part_fit_s']:.0f} s each, as the part's fit (pHNN "
+              f"{base_steps_done['monolithic pHNN']}, MLP {base_steps_done['monolithic MLP']} "
+              f"steps of batch {batch})"),
         Claim("composite of coisotropic learned parts is mean-square passive",
               "passive by construction", f"check_passivity(kind='msp'): {msp.holds} "
               f"(additive-noise composite: {msp_add.holds}, it injects ½σ²)", msp.holds is True),
@@ -338,6 +365,8 @@ def run(ctx: Context) -> Result:
                                               if v is False]},
         "timings_s": {**{k2: round(v, 2) for k2, v in timings.items()},
                       **{f"fit {k2}": round(v, 2) for k2, v in base_time.items()}},
+        "monolithic_steps": base_steps_done,
+        "cpu_time_s": round(time.process_time() - cpu0, 1),
         "n_params": {"part": part.n_params(),
                      **{k2: mdl.n_params() for k2, mdl in base_fit.items()}},
     }

@@ -47,9 +47,9 @@ def _mass_spring(ctx: Context):
     gamma = c0 + k
     paths = ctx.setting("ms_paths", 2000, 10000)
     dt = ctx.setting("ms_dt", 0.005, 0.002)
-    sys = systems.mass_spring(c=c0, sigma=sigma)
-    ctrl = damping_injection(sys, k)
-    closed = closed_loop(sys, ctrl)
+    system = systems.mass_spring(c=c0, sigma=sigma)
+    ctrl = damping_injection(system, k)
+    closed = closed_loop(system, ctrl)
     A = np.array([[0.0, 1.0], [-1.0, -gamma]])
     S = np.array([[0.0], [sigma]])
     P_inf = solve_continuous_lyapunov(A, -S @ S.T)
@@ -81,28 +81,28 @@ def _mass_spring(ctx: Context):
 
 
 def _matching_refusal():
-    sys = systems.ball_and_beam()
+    system = systems.ball_and_beam()
     try:
-        potential_shaping(sys, lambda q: 0.5 * 5.0 * q[0] ** 2 + 0.5 * q[1] ** 2, 0.1)
+        potential_shaping(system, lambda q: 0.5 * 5.0 * q[0] ** 2 + 0.5 * q[1] ** 2, 0.1)
     except MatchingError as err:
         return True, str(err)
     return False, "accepted"
 
 
 def _sampled_data(ctx: Context):
-    sys = systems.mass_spring(c=0.0, sigma=0.0)
-    ctrl = damping_injection(sys, 1.0)
+    system = systems.mass_spring(c=0.0, sigma=0.0)
+    ctrl = damping_injection(system, 1.0)
     dt = 0.01
     out = {}
     series = {}
     for period in (dt, 0.1, 0.3):
-        sol = solve(sys, jnp.array([1.0, 0.0]), 10.0, dt, control=ctrl, control_period=period,
+        sol = solve(system, jnp.array([1.0, 0.0]), 10.0, dt, control=ctrl, control_period=period,
                     save_every=1)
-        E = np.asarray(sampling_energy(sys, sol, ctrl))
+        E = np.asarray(sampling_energy(system, sol, ctrl))
         from ..trajectory import Trajectory
 
         traj = Trajectory(t=sol.t, x=sol.x, u=sol.u, y=sol.y)
-        led = energy_ledger(sys, traj)
+        led = energy_ledger(system, traj)
         out[f"{period:g}"] = {"sampling_energy": float(E[0, -1]),
                               "supplied": float(led.supplied[0, -1]),
                               "H_final": float(led.H0[0] + led.stored[0, -1]),
@@ -115,12 +115,12 @@ def _sampled_data(ctx: Context):
 
 
 def run(ctx: Context) -> Result:
-    sigmas = [float(s) for s in ctx.setting("sigmas", [0.0, 0.003, 0.006, 0.009],
-                                            [0.0, 0.003, 0.006, 0.009])]
-    paths = ctx.setting("paths", 400, 2000)
+    sigmas = [float(s) for s in ctx.setting("sigmas", [0.0, 0.003, 0.006, 0.01],
+                                            [0.0, 0.0025, 0.005, 0.0075, 0.01])]
+    paths = ctx.setting("paths", 1000, 4000)
     t1 = ctx.setting("t1", 10.0, 10.0)
     dt = ctx.setting("dt", 0.01, 0.005)
-    generations = ctx.setting("generations", 20, 40)
+    generations = ctx.setting("generations", 40, 60)
     nn_steps = ctx.setting("nn_steps", 150, 600)
     controllers = list(ctx.setting("controllers", ["lqr", "lqr_mu", "nn", "cmaes"],
                                    ["lqr", "lqr_mu", "nn", "cmaes"]))
@@ -148,11 +148,11 @@ def run(ctx: Context) -> Result:
         results[kind] = {}
         for i, sigma in enumerate(sigmas):
             # The plant at σ: the top level's Σ scaled (one compilation for all levels).
-            sys = eqx.tree_at(lambda s: s.noise, top_sys, top_sys.noise * (sigma / max(sigmas)))
+            system = eqx.tree_at(lambda s: s.noise, top_sys, top_sys.noise * (sigma / max(sigmas)))
             # μ is built for one noise level: rebuild it (and the networks' plant) per σ.
-            c_sig = _for_system(kind, ctrl, sys)
-            target = target_set(name, sys, jnp.zeros(4))
-            m, rep, sol = evaluate(sys, c_sig, V, x0, t1, dt, key=jax.random.fold_in(
+            c_sig = _for_system(kind, ctrl, system)
+            target = target_set(name, system, jnp.zeros(4))
+            m, rep, sol = evaluate(system, c_sig, V, x0, t1, dt, key=jax.random.fold_in(
                 ctx.key(30), i), target=target, save_every=10)
             results[kind][f"{sigma:g}"] = m
             series.setdefault(f"σ = {sigma:g}", {})[CONTROLLER_LABELS[kind]] = rep.series
@@ -166,8 +166,11 @@ def run(ctx: Context) -> Result:
         title=f"ball-and-beam at σ = {max(sigmas):g}: sample paths"))
     rates = {CONTROLLER_LABELS[k]: [results[k][f"{s:g}"]["success_rate"] for s in sigmas]
              for k in controllers}
+    cis = {CONTROLLER_LABELS[k]: [results[k][f"{s:g}"]["success_ci95"] for s in sigmas]
+           for k in controllers}
     figs.append(cplots.success_vs_sigma(ctx.figures / "success_vs_sigma.png", sigmas, rates,
-                                        title="ball-and-beam: success rate against noise"))
+                                        title="ball-and-beam: success rate against noise",
+                                        intervals=cis))
     if "cmaes" in infos:
         figs.append(cplots.tuning_history(
             ctx.figures / "cmaes_history.png", {"CMA-ES (evosax)": infos["cmaes"]["history"]},
@@ -182,8 +185,11 @@ def run(ctx: Context) -> Result:
     # ------------------------------------------------------------- claims
     top = f"{max(sigmas):g}"
     best = [k for k in ("cmaes", "nn") if k in results]
-    good = {k: all(results[k][f"{s:g}"]["success_rate"] >= 0.95 for s in sigmas) for k in best}
-    base_low = {k: min(results[k][f"{s:g}"]["success_rate"] for s in sigmas)
+    # decided on Wilson's 95 % intervals: the tuned/trained controller's lower edge ≥ 0.95 at
+    # every σ, a baseline's upper edge < 0.95 at some σ
+    good = {k: all(results[k][f"{s:g}"]["success_ci95"][0] >= 0.95 for s in sigmas)
+            for k in best}
+    base_low = {k: min(results[k][f"{s:g}"]["success_ci95"][1] for s in sigmas)
                 for k in ("lqr", "lqr_mu") if k in results}
     bounds_ok = {k: all(results[k][f"{s:g}"]["bound_holds_at_every_saved_time"]
                         for s in sigmas) for k in results}
@@ -213,7 +219,12 @@ def run(ctx: Context) -> Result:
         Claim("a controller tuned/trained for expected performance keeps success ≥ 0.95 at "
               "every noise level where the LQR or the uncompensated design falls below",
               "the stochastic control approach is validated in simulation (§6)",
-              fmt_rates, any(good.values()) and bool(base_low) and min(base_low.values()) < 0.95,
+              fmt_rates + f". At σ = {top}, 95 % intervals: " + "; ".join(
+                  f"{CONTROLLER_LABELS[k]} [{results[k][top]['success_ci95'][0]:.3f}, "
+                  f"{results[k][top]['success_ci95'][1]:.3f}]" for k in controllers),
+              any(good.values()) and bool(base_low) and min(base_low.values()) < 0.95,
+              f"{paths} paths; decided on Wilson 95 % intervals (lower edge ≥ 0.95 at every σ "
+              "for the tuned or trained controller, upper edge < 0.95 for a baseline); "
               "success = " + target_set(name, systems.get(name), jnp.zeros(4)).description),
         Claim("E V(X_t) stays under the verified bound e^(−ct)E V₀ + d/c at every saved time",
               "the expected Lyapunov function decreases (§6)",
@@ -252,8 +263,9 @@ def run(ctx: Context) -> Result:
         "noise": "sigma (torque) = sigma_r (ball momentum) = σ", "paths": paths, "t1": t1,
         "dt": dt, "controllers": controllers, "initial_states": x0_text,
         "target_set": target_set(name, systems.get(name), jnp.zeros(4)).description,
-        "cmaes": {"generations": generations, "population": 16, "fitness":
-                  "mean over σ of E[∫ 10r² + θ² + 0.1|p|² + 0.1u² dt + off-beam penalty], "
+        "cmaes": {"generations": generations, "population": 16, "std_init": 0.5, "fitness":
+                  "mean over σ of E[∫ 400r² + 100θ² + 0.1|p|² + 0.01u² dt + off-beam "
+                  "penalty] (r, θ weighted by 1/tol² of the target set), "
                   "64 common paths per σ, t ∈ [0, 8]"},
         "nn": {"steps": nn_steps, "c": infos.get("nn", {}).get("c_train"),
                "kappa_max": infos.get("nn", {}).get("kappa_max")},
@@ -269,13 +281,13 @@ def run(ctx: Context) -> Result:
     return Result(config, metrics, claims, [f"figures/{f.name}" for f in figs], summary)
 
 
-def _for_system(kind, ctrl, sys):
-    """The controller for the plant ``sys``: μ and the networks read the plant's noise."""
+def _for_system(kind, ctrl, system):
+    """The controller for the plant ``system``: μ and the networks read the plant's noise."""
     from ..control import StochasticCompensation, Sum
 
     if kind == "lqr_mu" and isinstance(ctrl, Sum):
         base, mu = ctrl.parts
-        return Sum((base, StochasticCompensation(sys, mu.H_d, mu.rho)))
+        return Sum((base, StochasticCompensation(system, mu.H_d, mu.rho)))
     if kind == "nn":
-        return eqx.tree_at(lambda m: m.sys, ctrl, sys)
+        return eqx.tree_at(lambda m: m.system, ctrl, system)
     return ctrl

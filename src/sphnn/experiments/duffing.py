@@ -3,9 +3,9 @@
 1. ``L_VER`` PHNN vs MLP (paper §5, "The Duffing oscillator"). The paper's
    ``L_VER`` model is ``f_θ = J∇H_θ`` and its ground-truth orbits are closed,
    so the system here is the *conservative* double well
-   ``H = p²/2 − q²/2 + q⁴/4`` (:func:`~sphnn.systems.duffing` with
+   ``H = p²/2 − q²/2 + q⁴/4`` ([`duffing`][sphnn.systems.duffing] with
    ``δ = γ = 0``). Data: ``n_traj`` trajectories from ``x₀ ~ U[−2, 2]²`` on
-   ``[0, 20]``, ``Δt = 0.05``; the PHNN (an :class:`~sphnn.nn.HNN`) is
+   ``[0, 20]``, ``Δt = 0.05``; the PHNN (an [`HNN`][sphnn.nn.HNN]) is
    trained as in the ``arm`` experiment (``L_vf + λ_E L_E``, then the full
    ``L_VER`` with its one-period midpoint rollout), the MLP with ``L_vf`` for
    the same number of steps. Two test trajectories, one inside the right well
@@ -13,7 +13,7 @@
    interval), with ``n_test`` random ones for the error statistics.
 2. The forced Duffing with a learned force (Desai et al.'s setup:
    ``α = −1, β = 1, δ = 0.3, γ = 0.2, ω = 1.2``, ``x₀ ~ U[−2.5, 2.5]²``,
-   ``t ∈ [0, 10]``, ``Δt = 0.01``): the PHNN of paper eq. ``mat``
+   ``t ∈ [0, 10]``, ``Δt = 0.01``): the PHNN of paper eq. (40)
    (``H_θ``, dissipative ``N = −LLᵀ``, force ``F_θ(t)``) trained with
    ``L_qp``; the test state MSE against Desai's published PHNN value, and
    ``F_θ(t)`` against ``γ sin ωt`` (``F`` is identified up to a constant:
@@ -28,12 +28,16 @@
    ``ẋ − Gu``). The sections are compared by the total-variation distance of
    their 2-D histograms, against the distance between two sections of the
    true system from different initial states (the sampling floor).
+
+One idea: the Duffing experiment; its three settings share the system, the models and
+the report.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
@@ -42,7 +46,8 @@ import numpy as np
 from .. import nn, plots
 from ..solve import solve
 from ..systems import duffing
-from .arm import (
+from .base import Claim, Context, Result
+from .helpers import (
     CURVE_STYLES,
     MLP_LABEL,
     PHNN_LABEL,
@@ -56,7 +61,62 @@ from .arm import (
     short_keys,
     window_mean,
 )
-from .base import Claim, Context, Result
+from .settings import Settings
+
+
+@dataclass(frozen=True)
+class DuffingSettings(Settings):
+    """The settings of the Duffing experiment (its three parts); the defaults are the
+    quick profile."""
+
+    x0_range: float = 2.0
+    n_traj: int = 25
+    n_test: int = 8
+    t_train: float = 20.0
+    t_long: float = 120.0
+    dt: float = 0.05
+    width: int = 64
+    depth: int = 2
+    steps_vf: int = 8000
+    steps_roll: int = 300
+    lr: float = 3e-3
+    lr_roll: float = 3e-4
+    batch_size: int = 256
+    lam_E: float = 1.0
+    period: float = 2 * math.pi
+    n_rollouts: int = 4
+    forced_n_traj: int = 10
+    forced_n_test: int = 25
+    forced_t1: float = 10.0
+    forced_dt: float = 0.01
+    forced_x0_range: float = 2.5
+    forced_width: int = 64
+    forced_steps: int = 6000
+    forced_lr: float = 3e-3
+    forced_batch_size: int = 256
+    chaotic_n_traj: int = 16
+    chaotic_t1: float = 60.0
+    chaotic_dt: float = 0.05
+    chaotic_x0_range: float = 1.5
+    chaotic_width: int = 64
+    chaotic_steps: int = 6000
+    chaotic_lr: float = 3e-3
+    poincare_n_ic: int = 32
+    poincare_periods: int = 300
+    poincare_skip: int = 50
+    poincare_steps_per_period: int = 200
+
+    @classmethod
+    def full(cls):
+        """The paper-sized profile."""
+        return cls(n_traj=50, n_test=16, width=128, steps_vf=40000, steps_roll=2000,
+                   batch_size=512, n_rollouts=8, forced_steps=30000, chaotic_n_traj=32,
+                   chaotic_t1=100.0, chaotic_steps=30000, poincare_n_ic=64, poincare_periods=1000,
+                   poincare_skip=100, poincare_steps_per_period=400)
+
+
+SETTINGS = DuffingSettings
+
 
 DESAI_STATE_MSE = 3.50e-4  # Desai et al. (2021), PHNN on the forced Duffing
 
@@ -65,7 +125,7 @@ DESAI_STATE_MSE = 3.50e-4  # Desai et al. (2021), PHNN on the forced Duffing
 def strobe(system, x0, *, period: float, n_periods: int, steps_per_period: int,
            skip: int, control=None) -> np.ndarray:
     """States at ``t = k·period`` for ``k = skip … n_periods`` of ``system``'s
-    noise-free flow (RK4 through :func:`sphnn.solve`, ``steps_per_period`` steps
+    noise-free flow (RK4 through [`sphnn.solve`][sphnn.solve.solve], ``steps_per_period`` steps
     a period), ``(n_periods − skip, P, n)``; non-finite paths stay NaN."""
     sol = solve(system.noise_free(), x0, n_periods * period, period / steps_per_period,
                 scheme="rk4", control=control, save_every=steps_per_period,
@@ -96,22 +156,23 @@ def _vf(model, ds) -> float:
 
 # ------------------------------------------------------- part 1: L_VER vs MLP
 def _ver_part(ctx: Context, figs: list) -> tuple[dict, dict, list]:
-    amp = ctx.setting("x0_range", 2.0, 2.0)
-    n_traj = ctx.setting("n_traj", 25, 50)
-    n_test = ctx.setting("n_test", 8, 16)
-    t_train = ctx.setting("t_train", 20.0, 20.0)
-    t_long = ctx.setting("t_long", 120.0, 120.0)
-    dt = ctx.setting("dt", 0.05, 0.05)
-    width = ctx.setting("width", 64, 128)
-    depth = ctx.setting("depth", 2, 2)
-    steps_vf = ctx.setting("steps_vf", 8000, 40000)
-    steps_roll = ctx.setting("steps_roll", 300, 2000)
-    lr = ctx.setting("lr", 3e-3, 3e-3)
-    lr_roll = ctx.setting("lr_roll", 3e-4, 3e-4)
-    batch_size = ctx.setting("batch_size", 256, 512)
-    lam_E = ctx.setting("lam_E", 1.0, 1.0)
-    period = ctx.setting("period", 2 * math.pi, 2 * math.pi)
-    n_rollouts = ctx.setting("n_rollouts", 4, 8)
+    s = DuffingSettings.of(ctx)
+    amp = s.x0_range
+    n_traj = s.n_traj
+    n_test = s.n_test
+    t_train = s.t_train
+    t_long = s.t_long
+    dt = s.dt
+    width = s.width
+    depth = s.depth
+    steps_vf = s.steps_vf
+    steps_roll = s.steps_roll
+    lr = s.lr
+    lr_roll = s.lr_roll
+    batch_size = s.batch_size
+    lam_E = s.lam_E
+    period = s.period
+    n_rollouts = s.n_rollouts
     shown = np.array([[1.2, 0.3], [-1.5, 1.0]])  # inside the right well; around both wells
 
     system = duffing(delta=0.0, gamma=0.0)
@@ -253,15 +314,16 @@ def _ver_part(ctx: Context, figs: list) -> tuple[dict, dict, list]:
 
 # --------------------------------------------------- part 2: forced, learned F
 def _forced_part(ctx: Context, figs: list) -> tuple[dict, dict, list]:
-    n_traj = ctx.setting("forced_n_traj", 10, 10)
-    n_test = ctx.setting("forced_n_test", 25, 25)
-    t1 = ctx.setting("forced_t1", 10.0, 10.0)
-    dt = ctx.setting("forced_dt", 0.01, 0.01)
-    amp = ctx.setting("forced_x0_range", 2.5, 2.5)
-    width = ctx.setting("forced_width", 64, 64)
-    steps = ctx.setting("forced_steps", 6000, 30000)
-    lr = ctx.setting("forced_lr", 3e-3, 3e-3)
-    batch_size = ctx.setting("forced_batch_size", 256, 256)
+    s = DuffingSettings.of(ctx)
+    n_traj = s.forced_n_traj
+    n_test = s.forced_n_test
+    t1 = s.forced_t1
+    dt = s.forced_dt
+    amp = s.forced_x0_range
+    width = s.forced_width
+    steps = s.forced_steps
+    lr = s.forced_lr
+    batch_size = s.forced_batch_size
     alpha, beta, delta, gamma, omega = -1.0, 1.0, 0.3, 0.2, 1.2
 
     system = duffing(alpha=alpha, beta=beta, delta=delta, gamma=gamma, omega=omega)
@@ -354,17 +416,18 @@ def _forced_part(ctx: Context, figs: list) -> tuple[dict, dict, list]:
 
 # --------------------------------------------------- part 3: chaotic Poincaré
 def _chaotic_part(ctx: Context, figs: list) -> tuple[dict, dict, list]:
-    n_traj = ctx.setting("chaotic_n_traj", 16, 32)
-    t1 = ctx.setting("chaotic_t1", 60.0, 100.0)
-    dt = ctx.setting("chaotic_dt", 0.05, 0.05)
-    amp = ctx.setting("chaotic_x0_range", 1.5, 1.5)
-    width = ctx.setting("chaotic_width", 64, 64)
-    steps = ctx.setting("chaotic_steps", 6000, 30000)
-    lr = ctx.setting("chaotic_lr", 3e-3, 3e-3)
-    n_ic = ctx.setting("poincare_n_ic", 32, 64)
-    n_periods = ctx.setting("poincare_periods", 300, 1000)
-    skip = ctx.setting("poincare_skip", 50, 100)
-    spp = ctx.setting("poincare_steps_per_period", 200, 400)
+    s = DuffingSettings.of(ctx)
+    n_traj = s.chaotic_n_traj
+    t1 = s.chaotic_t1
+    dt = s.chaotic_dt
+    amp = s.chaotic_x0_range
+    width = s.chaotic_width
+    steps = s.chaotic_steps
+    lr = s.chaotic_lr
+    n_ic = s.poincare_n_ic
+    n_periods = s.poincare_periods
+    skip = s.poincare_skip
+    spp = s.poincare_steps_per_period
     bins = 24
 
     system = duffing(chaotic=True)

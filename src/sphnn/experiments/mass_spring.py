@@ -13,9 +13,9 @@ by trajectory, the same split for both data sets):
   sampling interval) from the same initial states, using only the observed
   increments ``ΔX`` over ``Δt`` (no derivatives).
 
-Models: the Desai PHNN of paper eq. ``mat`` (learned ``H``, free damping ``N``,
+Models: the Desai PHNN of paper eq. (40) (learned ``H``, free damping ``N``,
 no force network: the system is unforced) with ``qp_loss``; the DDpHNN, a
-:class:`~sphnn.nn.StochasticPHNN` (canonical ``J``, constant ``R = LLᵀ``,
+[`StochasticPHNN`][sphnn.nn.StochasticPHNN] (canonical ``J``, constant ``R = LLᵀ``,
 state-dependent diagonal ``Σ_θ(x)``, as the paper's; ``state_noise=False``
 for a constant one) with the paper's uncentred
 ``drift_diffusion_loss(λ, α)``. Two comparison fits isolate the two effects
@@ -38,6 +38,8 @@ floor of any drift fitted to one-step increments at this ``Δt``.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -48,78 +50,75 @@ from ..simulate import simulate
 from ..structure import as_dense
 from ..systems import mass_spring
 from .base import Claim, Context, Result
+from .helpers import (
+    best,
+    drift_error,
+    eval_interval,
+    final,
+    grid_states,
+    noise_amplitudes,
+    relative_rmse,
+    test_loss,
+)
+from .settings import Settings
 
 
-def grid_states(half_width: float, n: int):
-    """``n × n`` states on ``[−a, a]²``, ``(n², 2)``."""
-    g = jnp.linspace(-half_width, half_width, n)
-    q, p = jnp.meshgrid(g, g, indexing="ij")
-    return jnp.stack([q.ravel(), p.ravel()], -1)
+@dataclass(frozen=True)
+class MassSpringSettings(Settings):
+    """The settings of the damped mass-spring: the defaults are the quick profile."""
+
+    n_traj: int = 25
+    t1: float = 30.0
+    dt: float = 0.1
+    c: float = 0.3
+    sigma: float = 0.1
+    substeps: int = 10
+    scheme: str = "euler_maruyama"
+    steps: int = 1500
+    width: int = 32
+    depth: int = 2
+    batch_size: int = 256
+    lr: float = 3e-3
+    lam: float = 1.0
+    alpha: float = 1e-5
+    sde_paths: int = 200
+    grid: int = 21
+    n_eval: int = 10
+    state_noise: bool = True
+    centred_variant: bool = True
+    noisy_qp_variant: bool = True
+
+    @classmethod
+    def full(cls):
+        """The paper-sized profile."""
+        return cls(steps=10000, width=64, lr=2e-3, sde_paths=1000, grid=41, n_eval=25)
 
 
-def drift_error(model, system, X) -> float:
-    """Relative RMS error ``√(mean‖f̂ − f‖² / mean‖f‖²)`` of a drift at the states ``X``."""
-    f = jax.vmap(lambda x: system.drift(0.0, x))(X)
-    fh = jax.vmap(lambda x: model.drift(0.0, x))(X)
-    return float(jnp.sqrt(jnp.mean(jnp.sum((fh - f) ** 2, -1)) / jnp.mean(jnp.sum(f**2, -1))))
-
-
-def noise_amplitudes(model, X):
-    """``√diag(Σ_θΣ_θᵀ)`` at the states ``X``, ``(k, n)``."""
-    S = jax.vmap(lambda x: model.diffusion(0.0, x))(X)
-    return np.asarray(jnp.sqrt(jnp.einsum("bik,bik->bi", S, S)))
-
-
-def relative_rmse(x_true, x_pred) -> float:
-    return float(jnp.sqrt(jnp.mean(jnp.sum((x_pred - x_true) ** 2, -1))
-                          / jnp.mean(jnp.sum(x_true**2, -1))))
-
-
-def final(history, key="val_loss") -> float:
-    values = np.asarray(history[key], float)
-    values = values[np.isfinite(values)]
-    return float(values[-1]) if values.size else float("nan")
-
-
-def best(history, key="val_loss") -> float:
-    values = np.asarray(history[key], float)
-    values = values[np.isfinite(values)]
-    return float(values.min()) if values.size else float("nan")
-
-
-def eval_interval(steps: int, evaluations: int = 15, most: int = 100) -> int:
-    """About ``evaluations`` validation points, at most every ``most`` steps, and
-    a divisor of ``steps`` (the trainer compiles one chunk length only then)."""
-    target = max(1, min(most, steps // evaluations))
-    return max(d for d in range(1, target + 1) if steps % d == 0)
-
-
-def test_loss(loss, model, data) -> float:
-    """``loss`` over every transition of ``data``."""
-    return float(loss(model, nn.make_batch(data, *nn.sample_indices(data))))
+SETTINGS = MassSpringSettings
 
 
 def run(ctx: Context) -> Result:
-    n_traj = ctx.setting("n_traj", 25, 25)
-    t1 = ctx.setting("t1", 30.0, 30.0)
-    dt = ctx.setting("dt", 0.1, 0.1)
-    c = ctx.setting("c", 0.3, 0.3)
-    sigma = ctx.setting("sigma", 0.1, 0.1)
-    substeps = ctx.setting("substeps", 10, 10)
-    scheme = ctx.setting("scheme", "euler_maruyama", "euler_maruyama")
-    steps = ctx.setting("steps", 1500, 10000)
-    width = ctx.setting("width", 32, 64)
-    depth = ctx.setting("depth", 2, 2)
-    batch_size = ctx.setting("batch_size", 256, 256)
-    lr = ctx.setting("lr", 3e-3, 2e-3)
-    lam = ctx.setting("lam", 1.0, 1.0)
-    alpha = ctx.setting("alpha", 1e-5, 1e-5)
-    sde_paths = ctx.setting("sde_paths", 200, 1000)
-    grid_n = ctx.setting("grid", 21, 41)
-    n_eval = ctx.setting("n_eval", 10, 25)
-    state_noise = bool(ctx.setting("state_noise", True, True))
-    centred_variant = bool(ctx.setting("centred_variant", True, True))
-    noisy_qp_variant = bool(ctx.setting("noisy_qp_variant", True, True))
+    s = MassSpringSettings.of(ctx)
+    n_traj = s.n_traj
+    t1 = s.t1
+    dt = s.dt
+    c = s.c
+    sigma = s.sigma
+    substeps = s.substeps
+    scheme = s.scheme
+    steps = s.steps
+    width = s.width
+    depth = s.depth
+    batch_size = s.batch_size
+    lr = s.lr
+    lam = s.lam
+    alpha = s.alpha
+    sde_paths = s.sde_paths
+    grid_n = s.grid
+    n_eval = s.n_eval
+    state_noise = s.state_noise
+    centred_variant = s.centred_variant
+    noisy_qp_variant = s.noisy_qp_variant
     eval_every = eval_interval(steps)
 
     det_sys = mass_spring(c=c)

@@ -1,22 +1,24 @@
 """Experiment ``passivity``: strong vs weak vs mean-square passivity (paper §3, MSP remarks).
 
 Five systems, each simulated with many paths and tested by
-:func:`sphnn.check_passivity`:
+[`sphnn.check_passivity`][sphnn.check_passivity]:
 
 - ``deterministic``: damped forced mass-spring, no noise — strongly passive;
 - ``structure_noise``: the same with its structure driven by ``Z = t + ε_S W``
-  (paper eq. ``lcsphs``) — the dissipation ``−∫∇HᵀR∇H δZ`` changes sign along
-  single paths (eq. ``adcond``), so strong passivity fails, weak holds;
+  (paper eq. (9)) — the dissipation ``−∫∇HᵀR∇H δZ`` changes sign along
+  single paths (eq. (31)), so strong passivity fails, weak holds;
 - ``additive_noise``: small damping, large additive σ — noise injects energy
   ``σ²/2`` per unit time, weak passivity fails;
 - ``rotation_stratonovich``: coisotropic ``Σ = cJx`` read in the Stratonovich
   sense — H is conserved on every path (strong, weak, MSP hold);
 - ``rotation_ito``: the same Σ read in the Itô sense — coisotropic, R ⪰ 0, yet
   ``LH = c²|x|²/2 > 0``: the paper's MSP sufficiency claim (eq.
-  ``eq:gen_H_with_y``) drops ``½ tr(ΣΣᵀ∇²H)``, and the check shows it.
+  (52)) drops ``½ tr(ΣΣᵀ∇²H)``, and the check shows it.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import jax.numpy as jnp
 import numpy as np
@@ -28,6 +30,26 @@ from ..structure import PHS, canonical_J
 from ..systems import mass_spring, stochastic_rotation
 from ..systems.forcing import forcing_control
 from .base import Claim, Context, Result
+from .settings import Settings
+
+
+@dataclass(frozen=True)
+class PassivitySettings(Settings):
+    """The settings of the passivity checks: the defaults are the quick profile."""
+
+    paths: int = 200
+    t1: float = 5.0
+    dt: float = 0.01
+    structure_noise: float = 0.5
+
+    @classmethod
+    def full(cls):
+        """The paper-sized profile."""
+        return cls(paths=2000, t1=20.0)
+
+
+SETTINGS = PassivitySettings
+
 
 KINDS = ("strong", "weak", "msp")
 
@@ -51,18 +73,19 @@ def cases(eps_s: float) -> dict:
 
 
 def run(ctx: Context) -> Result:
-    paths = ctx.setting("paths", 200, 2000)
-    T = ctx.setting("t1", 5.0, 20.0)
-    dt = ctx.setting("dt", 0.01, 0.01)
-    eps_s = ctx.setting("structure_noise", 0.5, 0.5)
+    s = PassivitySettings.of(ctx)
+    paths = s.paths
+    T = s.t1
+    dt = s.dt
+    eps_s = s.structure_noise
     confidence = 0.99
     x0 = jnp.array([1.0, 0.0])
     reports: dict[str, dict] = {}
     series = {}
-    for i, (name, (sys, scheme)) in enumerate(cases(eps_s).items()):
-        traj = simulate(sys, x0, T, dt, key=ctx.key(i), n_paths=paths, scheme=scheme,
+    for i, (name, (system, scheme)) in enumerate(cases(eps_s).items()):
+        traj = simulate(system, x0, T, dt, key=ctx.key(i), n_paths=paths, scheme=scheme,
                         progress=ctx.progress)
-        reports[name] = {k: check_passivity(sys, traj, kind=k, confidence=confidence)
+        reports[name] = {k: check_passivity(system, traj, kind=k, confidence=confidence)
                          for k in KINDS}
         series[name] = reports[name]["weak"].series
         if name == "structure_noise":
@@ -98,7 +121,7 @@ def run(ctx: Context) -> Result:
     rs = reports["rotation_stratonovich"]
     growth = ri["msp"].details.get("drift_max", ri["msp"].margin)
     claims = [
-        Claim("R ⪰ 0 alone does not give strong passivity (eq. adcond)",
+        Claim("R ⪰ 0 alone does not give strong passivity (eq. (31))",
               "strong passivity can fail; weak passivity is the tractable requirement",
               f"ε_S = {eps_s}: {100 * sn['strong'].details['fraction_violating']:.0f} % of paths "
               f"violate strong passivity; weak passivity {word(sn['weak'].holds)}",
@@ -108,14 +131,14 @@ def run(ctx: Context) -> Result:
               f"{'violated' if verdict('additive_noise', 'weak') is False else 'not violated'}"
               f" (max mean excess {reports['additive_noise']['weak'].margin:.3g})",
               verdict("additive_noise", "weak") is False),
-        Claim("R ⪰ 0 and coisotropy (Itô form) give E-passivity (eq. passivity_inequality)",
+        Claim("R ⪰ 0 and coisotropy (Itô form) give E-passivity (eq. (54))",
               "LH = −∇HᵀR∇H + yᵀu ≤ yᵀu",
               f"coisotropic Itô rotation: MSP {word(ri['msp'].holds)}, weak passivity "
               f"{word(ri['weak'].holds)}; LH − yᵀu up to {growth:.3g} (= c²|x|²/2)",
               ri["msp"].holds is True and ri["weak"].holds is not False,
               "the paper drops ½tr(ΣΣᵀ∇²H), which coisotropy does not remove"),
         Claim("coisotropic noise read in the Stratonovich sense keeps the pathwise balance",
-              "H(X_t) − H(X_0) = ∫⟨∇H, δX⟩ (eq. pathwise_energy) with ∇HᵀΣ = 0",
+              "H(X_t) − H(X_0) = ∫⟨∇H, δX⟩ (eq. (46)) with ∇HᵀΣ = 0",
               f"strong passivity {word(rs['strong'].holds)}, worst excess "
               f"{rs['strong'].margin:.1e}",
               rs["strong"].holds is True and rs["weak"].holds is not False),

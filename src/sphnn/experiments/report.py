@@ -58,8 +58,16 @@ def _flat(d: dict, prefix: str = "") -> dict:
 
 
 def _fmt(v) -> str:
+    """A metric as text: numbers to 4 significant digits, a list as its
+    formatted entries (a matrix row by row), never a raw JSON list."""
+    if isinstance(v, bool) or v is None:
+        return str(v)
     if isinstance(v, float):
         return f"{v:.4g}"
+    if isinstance(v, list | tuple):
+        if v and all(isinstance(r, list | tuple) for r in v):
+            return "; ".join("(" + ", ".join(_fmt(x) for x in r) + ")" for r in v)
+        return ", ".join(_fmt(x) for x in v)
     return str(v)
 
 

@@ -7,13 +7,13 @@ and embedding the port-Hamiltonian structure in a stochastic network is the
 announced remedy. Here the undamped spring ``H = (q² + p²)/2`` (``c = 0``) is
 learned by
 
-- unstructured models: :class:`~sphnn.nn.MLPField` (a black-box field) and the
-  paper's pHNN of eq. ``mat`` with *free* damping ``N`` (nothing stops it from
+- unstructured models: [`MLPField`][sphnn.nn.MLPField] (a black-box field) and the
+  paper's pHNN of eq. (40) with *free* damping ``N`` (nothing stops it from
   learning a small ``N ≠ 0``), both with ``L_qp``; and the paper's stochastic
   model, the same free-``N`` pHNN with a learned diagonal ``Σ`` trained with
-  ``L_DDpHNN`` (:class:`FreePHNNSDE`);
-- structured models: :class:`~sphnn.nn.HNN` (``J∇H_θ``) with ``L_qp`` and a
-  :class:`~sphnn.nn.StochasticPHNN` without damping (``R = 0``: drift
+  ``L_DDpHNN`` ([`NoisyPHNN`][sphnn.nn.NoisyPHNN]);
+- structured models: [`HNN`][sphnn.nn.HNN] (``J∇H_θ``) with ``L_qp`` and a
+  [`StochasticPHNN`][sphnn.nn.StochasticPHNN] without damping (``R = 0``: drift
   ``J∇H_θ``, learned ``Σ``) with ``L_DDpHNN``; optionally
   (``damped_variant``) the mass-spring DDpHNN with a learned ``R = LLᵀ ⪰ 0``.
 
@@ -38,51 +38,50 @@ that conserves its own ``H_θ ≠ H``.
 
 from __future__ import annotations
 
-import equinox as eqx
+from dataclasses import dataclass
+
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array
 
 from .. import nn, plots
 from ..simulate import simulate
-from ..structure import PHS, canonical_J
 from ..systems import mass_spring
 from .base import Claim, Context, Result
-from .mass_spring import best, eval_interval, final
+from .helpers import best, eval_interval, final
+from .settings import Settings
 
 
-class FreePHNNSDE(eqx.Module):
-    """The paper's stochastic model: the pHNN of eq. ``mat`` (free ``N``) with a
-    learned constant diagonal noise ``Σ = diag(s)``, for ``L_DDpHNN``."""
+@dataclass(frozen=True)
+class UndampedSettings(Settings):
+    """The settings of the undamped spring: the defaults are the quick profile."""
 
-    phnn: nn.PHNN
-    s: Array
+    n_traj: int = 25
+    t1: float = 30.0
+    dt: float = 0.1
+    sigma: float = 0.1
+    substeps: int = 10
+    scheme: str = "midpoint"
+    t_long: float = 100.0
+    steps: int = 1500
+    width: int = 32
+    depth: int = 2
+    batch_size: int = 256
+    lr: float = 3e-3
+    lam: float = 1.0
+    alpha: float = 1e-5
+    centred: bool = True
+    n_eval: int = 8
+    sde_paths: int = 100
+    damped_variant: bool = True
 
-    def __init__(self, phnn: nn.PHNN, init_noise: float = 0.1):
-        self.phnn = phnn
-        self.s = jnp.full((2 * phnn.d,), init_noise)
+    @classmethod
+    def full(cls):
+        """The paper-sized profile."""
+        return cls(steps=10000, width=64, lr=2e-3, n_eval=25, sde_paths=500)
 
-    @property
-    def is_stochastic(self) -> bool:
-        return True
 
-    def hamiltonian(self, x):
-        return self.phnn.hamiltonian(x)
-
-    def drift(self, t, x):
-        return self.phnn.drift(t, x)
-
-    def diffusion(self, t, x):
-        return jnp.diag(self.s)
-
-    def as_system(self) -> PHS:
-        d = self.phnn.d
-        Z = jnp.zeros((d, d))
-        R = jnp.block([[Z, Z], [Z, -self.phnn.damping()]])  # need not be PSD (free N)
-        return PHS(self.hamiltonian, canonical_J(d), R=R,
-                   G=jnp.concatenate([Z, jnp.eye(d)], axis=0), noise=jnp.diag(self.s),
-                   name="FreePHNNSDE", params=dict(model="FreePHNNSDE"), validate=False)
+SETTINGS = UndampedSettings
 
 
 def energy_drift(H, window: int) -> dict:
@@ -97,24 +96,25 @@ def energy_drift(H, window: int) -> dict:
 
 
 def run(ctx: Context) -> Result:
-    n_traj = ctx.setting("n_traj", 25, 25)
-    t1 = ctx.setting("t1", 30.0, 30.0)
-    dt = ctx.setting("dt", 0.1, 0.1)
-    sigma = ctx.setting("sigma", 0.1, 0.1)
-    substeps = ctx.setting("substeps", 10, 10)
-    scheme = ctx.setting("scheme", "midpoint", "midpoint")
-    t_long = ctx.setting("t_long", 100.0, 100.0)
-    steps = ctx.setting("steps", 1500, 10000)
-    width = ctx.setting("width", 32, 64)
-    depth = ctx.setting("depth", 2, 2)
-    batch_size = ctx.setting("batch_size", 256, 256)
-    lr = ctx.setting("lr", 3e-3, 2e-3)
-    lam = ctx.setting("lam", 1.0, 1.0)
-    alpha = ctx.setting("alpha", 1e-5, 1e-5)
-    centred = bool(ctx.setting("centred", True, True))
-    n_eval = ctx.setting("n_eval", 8, 25)
-    sde_paths = ctx.setting("sde_paths", 100, 500)
-    damped_variant = bool(ctx.setting("damped_variant", True, True))
+    s = UndampedSettings.of(ctx)
+    n_traj = s.n_traj
+    t1 = s.t1
+    dt = s.dt
+    sigma = s.sigma
+    substeps = s.substeps
+    scheme = s.scheme
+    t_long = s.t_long
+    steps = s.steps
+    width = s.width
+    depth = s.depth
+    batch_size = s.batch_size
+    lr = s.lr
+    lam = s.lam
+    alpha = s.alpha
+    centred = s.centred
+    n_eval = s.n_eval
+    sde_paths = s.sde_paths
+    damped_variant = s.damped_variant
     eval_every = eval_interval(steps)
 
     det_sys = mass_spring(c=0.0)
@@ -135,7 +135,7 @@ def run(ctx: Context) -> Result:
                                 "qp", False),
         "HNN (L_qp)": (nn.HNN(2, key=ctx.key(3), **arch), nn.qp_loss, "qp", True),
         "pHNN-SDE, free N (L_DD)": (
-            FreePHNNSDE(nn.PHNN(2, damping="free", key=ctx.key(4), **arch)), dd, "dd", False),
+            nn.NoisyPHNN(nn.PHNN(2, damping="free", key=ctx.key(4), **arch)), dd, "dd", False),
         "StochasticPHNN, R = 0 (L_DD)": (
             nn.StochasticPHNN(2, damping=None, key=ctx.key(5), **arch), dd, "dd", True),
     }
@@ -174,7 +174,7 @@ def run(ctx: Context) -> Result:
                "train_time_s": round(fits[k].train_time, 2)}
         if isinstance(m, nn.PHNN):
             rec["learned_N"] = float(m.damping()[0, 0])
-        if isinstance(m, FreePHNNSDE):
+        if isinstance(m, nn.NoisyPHNN):
             rec["learned_N"] = float(m.phnn.damping()[0, 0])
             rec["learned_sigma"] = np.asarray(jnp.abs(m.s)).tolist()
         if isinstance(m, nn.StochasticPHNN):

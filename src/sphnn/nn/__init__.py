@@ -1,14 +1,15 @@
 """Port-Hamiltonian neural networks: data, models, the paper's losses,
 training and evaluation.
 
-    data     = sphnn.nn.generate(sys, n_traj=25, t1=30, dt=0.1, key=key)
+    data     = sphnn.nn.generate(system, n_traj=25, t1=30, dt=0.1, key=key)
     train, val, test = data.split((0.8, 0.1, 0.1))
     model    = sphnn.nn.PHNN(2, t_scale=data.horizon)
     result   = sphnn.nn.fit(model, train, sphnn.nn.qp_loss, val_data=val, steps=2000)
-    metrics  = sphnn.nn.evaluate(result.model, test, sys)
+    metrics  = sphnn.nn.evaluate(result.model, test, system)
     result.model.as_system()       # a sphnn.PHS: simulate, ledger, passivity apply
 """
 
+from . import parts, registry
 from .data import Batch, Dataset, generate, load_trajectories, make_batch, sample_indices, uniform
 from .defaults import default_loss
 from .evaluate import (
@@ -36,8 +37,17 @@ from .losses import (
                        rollout_loss,
                        ver_loss,
 )
-from .models import HNN, MODELS, PHNN, LearnedModel, MLPField, Separable, StochasticPHNN
-from .ported import NetworkModel, PortedPHNN, spring_network, transition_loss
+from .models import (
+                       HNN,
+                       MODELS,
+                       PHNN,
+                       LearnedModel,
+                       MLPField,
+                       NoisyPHNN,
+                       Separable,
+                       StochasticPHNN,
+)
+from .ported import MechanicalEnergy, NetworkModel, PortedPHNN, spring_network, transition_loss
 from .splitting import splitting_likelihood
 from .stochastic_layers import StochasticMLP, with_layer_noise
 from .train import CheckpointError, FitResult, fit, load, save
@@ -56,3 +66,5 @@ __all__ = [
 __all__ += ["StochasticMLP", "coisotropy_residual", "ekf_likelihood", "fit_coisotropic",
             "generator_penalty", "kalman_filter_loss", "observed_only", "splitting_likelihood",
             "with_layer_noise"]
+__all__ += ["NoisyPHNN", "parts", "registry"]
+__all__ += ["MechanicalEnergy"]

@@ -1,9 +1,11 @@
 """The ``sphnn train`` and ``sphnn evaluate`` commands as plain functions
-(the Typer shell in :mod:`sphnn.cli` only parses options and calls these).
+(the Typer shell in `sphnn.cli` only parses options and calls these).
 
 ``train`` writes ``OUT/``: ``config.json`` + ``model.eqx`` (a checkpoint that
-:func:`sphnn.nn.load` reads), ``history.json``, ``train.npz`` and ``test.npz``
+`sphnn.nn.load` reads), ``history.json``, ``train.npz`` and ``test.npz``
 (the data used) and ``metrics.json`` (the test metrics).
+
+One idea: the two learning commands of the command line, train and evaluate.
 """
 
 from __future__ import annotations
@@ -15,11 +17,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..outputs import staged_output
+from . import registry as names
 
-MODELS = ("phnn", "stochastic-phnn", "mlp", "hnn")
-STOCHASTIC_MODELS = ("stochastic-phnn",)
-DEPRECATED_MODELS = {"sphnn": "stochastic-phnn"}
-LOSSES = ("qp", "dd", "ver", "rk4", "nll", "rollout", "ekf", "split")
+# The names `sphnn train` offers: read from the one registry of the API.
+MODELS = names.TRAINABLE_MODELS
+STOCHASTIC_MODELS = names.STOCHASTIC_MODELS
+LOSSES = names.TRAIN_LOSSES
 DISSIPATION = ("momenta", "full", "none")
 PAPER_LAM = 100.0  # λ of the paper's (uncentred) drift-diffusion loss
 NOISY_ROUGHNESS = 0.1  # increments this rough are noise, not a smooth flow sampled
@@ -60,26 +63,59 @@ def defaults_help() -> str:
     return "; ".join(rows)
 
 
-def _build_model(kind: str, n: int, *, width: int, depth: int, force: bool, t_scale: float,
-                 coisotropic: bool, key, structure: dict | None = None):
+# The model options each `sphnn train --model` takes (constructor keyword → flag).
+MODEL_OPTIONS = {
+    "phnn": ("activation", "damping", "init_damping", "force_width", "force_depth"),
+    "stochastic-phnn": ("activation", "J", "diffusion", "noise_dim", "state_dependent_noise",
+                        "convention", "init_noise", "init_damping"),
+    "mlp": ("activation",),
+    "hnn": ("activation",),
+}
+OPTION_FLAGS = {"activation": "--activation", "damping": "--damping",
+                "init_damping": "--init-damping", "force_width": "--forcing-width",
+                "force_depth": "--forcing-depth", "J": "--structure",
+                "diffusion": "--diffusion", "noise_dim": "--noise-dim",
+                "state_dependent_noise": "--state-noise", "convention": "--convention",
+                "init_noise": "--init-noise"}
+
+
+def model_options(kind: str, options: dict | None) -> dict:
+    """The set ``options`` (``None`` values dropped) as constructor keywords of
+    ``--model kind``; an option that model does not take is refused by its flag."""
+    options = {k: v for k, v in (options or {}).items() if v is not None}
+    wrong = [OPTION_FLAGS.get(k, k) for k in options if k not in MODEL_OPTIONS[kind]]
+    if wrong:
+        takes = ", ".join(OPTION_FLAGS[k] for k in MODEL_OPTIONS[kind])
+        raise ValueError(f"{', '.join(wrong)}: not an option of --model {kind} (it takes "
+                         f"{takes})")
+    if options.get("damping") == "none":
+        options["damping"] = None
+    return options
+
+
+def _build_model(kind: str, n: int, *, width: int, depth: int, forcing: bool, t_scale: float,
+                 coisotropic: bool, key, structure: dict | None = None,
+                 options: dict | None = None):
     from . import HNN, PHNN, MLPField, StochasticPHNN
 
     structure = dict(structure or {})
+    options = dict(options or {})
     if kind == "phnn":
-        return PHNN(n, width=width, depth=depth, force=force, t_scale=t_scale, key=key,
-                    hamiltonian=structure.get("hamiltonian"))
+        return PHNN(n, width=width, depth=depth, force=forcing, t_scale=t_scale, key=key,
+                    hamiltonian=structure.get("hamiltonian"), **options)
     if kind == "stochastic-phnn":
-        return StochasticPHNN(n, width=width, depth=depth, force=force, t_scale=t_scale,
-                              coisotropic=coisotropic, key=key, **structure)
+        return StochasticPHNN(n, width=width, depth=depth, force=forcing, t_scale=t_scale,
+                              coisotropic=coisotropic, key=key, **structure, **options)
     if kind == "mlp":
-        return MLPField(n, width=width, depth=depth, time_dependent=force, t_scale=t_scale,
-                        key=key)
+        return MLPField(n, width=width, depth=depth, time_dependent=forcing, t_scale=t_scale,
+                        key=key, **options)
     if kind == "hnn":
-        return HNN(n, width=width, depth=depth, key=key)
+        return HNN(n, width=width, depth=depth, key=key, **options)
     raise ValueError(f"--model must be one of {list(MODELS)}, got {kind!r}")
 
 
-def _ported(net, inputs: str, data, model: str, *, width, depth, structure, key):
+def _ported(net, inputs: str, data, model: str, *, width, depth, structure, key,
+            port_mask: str | None = None):
     """``net``'s skeleton with an input port (``sphnn train --inputs``)."""
     from .ported import PortedPHNN
 
@@ -95,16 +131,23 @@ def _ported(net, inputs: str, data, model: str, *, width, depth, structure, key)
         except json.JSONDecodeError:
             raise ValueError(f"--inputs must be 'default', 'learned' or a JSON matrix such as "
                              f"'[[0], [1]]', got {inputs!r}") from None
+    G_mask = None
+    if port_mask is not None:
+        try:
+            G_mask = json.loads(port_mask)
+        except json.JSONDecodeError:
+            raise ValueError(f"--port-mask must be a JSON 0/1 matrix such as '[[0], [1]]', got "
+                             f"{port_mask!r}") from None
     opts = dict(structure or {}) if model == "stochastic-phnn" else {
         k: v for k, v in (structure or {}).items() if k == "hamiltonian"}
-    return PortedPHNN(data.state_dim, G=G, input_dim=data.u.shape[-1],
+    return PortedPHNN(data.state_dim, G=G, G_mask=G_mask, input_dim=data.u.shape[-1],
                       stochastic=model == "stochastic-phnn", width=width, depth=depth, key=key,
                       **opts)
 
 
 def structure_options(n: int, *, dissipation: str = "momenta", separable: bool = False,
                       kinetic: str = "quadratic", mass: float | None = None) -> dict:
-    """The known structure ``sphnn train`` imposes, as :class:`StochasticPHNN`
+    """The known structure ``sphnn train`` imposes, as `StochasticPHNN`
     keyword arguments.
 
     ``dissipation``: ``"momenta"`` (``R = [[0, 0], [0, R_pp]]``: friction acts
@@ -146,21 +189,45 @@ def _build_loss(kind: str, *, lam: float, alpha: float, lam_E: float, period: fl
         return losses.gaussian_nll_loss()
     if kind == "rollout":  # training by simulation through sphnn.solve, windows of 1 time unit
         return losses.rollout_loss()
-    if kind in ("ekf", "split"):  # transition likelihoods right at coarse Δt (issue 12)
+    if kind == "ekf":  # the default of stochastic models (nn.defaults.EKF_OPTIONS)
+        from .defaults import ekf_loss
+
+        return ekf_loss()
+    if kind == "split":  # Strang-splitting transition likelihood (issue 12)
         return losses.LOSSES[kind]()
     raise ValueError(f"--loss must be one of {list(LOSSES)}, got {kind!r}")
 
 
+def loss_with_options(kind: str, extra: dict, *, lam, alpha, lam_E, period, centred):
+    """``--loss kind`` with ``--loss-option k=v`` settings: any keyword of the
+    loss's factory in `sphnn.nn.registry.LOSSES` (unknown ones refused by
+    name), over the options the other flags set."""
+    import inspect
+
+    from .defaults import EKF_OPTIONS
+
+    factory = names.LOSSES[kind]
+    params = inspect.signature(factory).parameters
+    unknown = sorted(set(extra) - set(params))
+    if unknown:
+        raise ValueError(f"--loss-option {', '.join(unknown)}: not an option of --loss {kind}; "
+                         f"it takes {sorted(params) or 'none'}")
+    base = {"dd": dict(lam=lam, alpha=alpha, centred=centred),
+            "ver": dict(lam_E=lam_E, period=period), "ekf": dict(EKF_OPTIONS)}.get(kind, {})
+    return factory(**{**base, **extra})
+
+
 def canonical_model(model: str, log=print) -> str:
-    """The model name, with the deprecated ``sphnn`` mapped to ``stochastic-phnn``."""
-    if model in DEPRECATED_MODELS:
-        new = DEPRECATED_MODELS[model]
+    """The canonical model name (`sphnn.nn.registry.MODELS`): class names such
+    as ``PHNN`` are accepted, the deprecated ``sphnn`` is mapped to
+    ``stochastic-phnn`` with a warning."""
+    if model == "sphnn":
         log(f"warning: --model {model} is deprecated (it is the package's name); "
-            f"use --model {new}")
-        return new
-    if model not in MODELS:
+            f"use --model stochastic-phnn")
+    name = names.MODELS.canonical(model, warn=False) if model in names.MODELS else model
+    if name not in MODELS:
         raise ValueError(f"--model must be one of {list(MODELS)}, got {model!r}")
-    return model
+    return name
 
 
 def increment_statistics(data) -> dict:
@@ -247,7 +314,7 @@ def train(
     columns: dict | None = None,
     model: str = "phnn",
     loss: str | None = None,
-    steps: int = 2000,
+    steps: int | None = None,
     seed: int = 0,
     n_traj: int | None = None,
     n_test: int | None = None,
@@ -266,23 +333,27 @@ def train(
     separable: bool = False,
     kinetic: str = "quadratic",
     mass: float | None = None,
-    force: bool | None = None,
+    forcing: bool | None = None,
+    period: float | None = None,
+    options: dict | None = None,
+    loss_options: dict | None = None,
     x64: bool = False,
     overwrite: bool = False,
     progress: bool | None = None,
     inputs: str | None = None,
+    port_mask: str | None = None,
     log=print,
 ) -> dict:
     """Generate (``system``) or load (``data_file``, read with the CSV
-    ``columns`` options of :func:`sphnn.nn.load_trajectories`) data, train,
+    ``columns`` options of `sphnn.nn.load_trajectories`) data, train,
     evaluate, and write the output folder. Returns the test metrics.
 
-    Unset options take the defaults of :mod:`sphnn.nn.defaults`: for a
-    stochastic model the centred drift–diffusion loss (``λ = 1``) on batches of
-    4096; for a deterministic one ``qp`` on batches of 256.
+    Unset options take the defaults of `sphnn.nn.defaults`: for a
+    stochastic model the EKF transition likelihood, 4000 steps on batches of
+    4096; for a deterministic one ``qp``, 2000 steps on batches of 256.
 
     ``inputs``: learn a part with an input port from the recorded inputs
-    (:class:`sphnn.nn.PortedPHNN`): ``"default"`` (``G = [0; I]``),
+    (`sphnn.nn.PortedPHNN`): ``"default"`` (``G = [0; I]``),
     ``"learned"`` or a JSON matrix ``G``; with ``system`` the data are
     generated under a multisine excitation."""
     from .. import enable_x64
@@ -290,7 +361,7 @@ def train(
     from . import defaults
     from .data import generate, load_trajectories, uniform
     from .evaluate import evaluate
-    from .train import _write_json, fit
+    from .train import fit, write_json
 
     if (system is None) == (data_file is None):
         raise ValueError("give exactly one of --system NAME or --data FILE")
@@ -306,6 +377,8 @@ def train(
     if batch_size is None:
         batch_size = defaults.STOCHASTIC_BATCH if stochastic else defaults.BATCH
     lr = defaults.LR if lr is None else lr
+    if steps is None:
+        steps = defaults.STOCHASTIC_STEPS if stochastic else defaults.STEPS
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         if not overwrite:
@@ -318,9 +391,9 @@ def train(
     key = jax.random.key(seed)
     k_data, k_test, k_model, _ = jax.random.split(key, 4)
     params = dict(settings or {})
-    sys = None
+    truth = None
     if system is not None:
-        sys = registry.get(system, **params)
+        truth = registry.get(system, **params)
         d = DATA_DEFAULTS.get(system, GENERIC)
         n_traj = d.n_traj if n_traj is None else n_traj
         n_test = d.n_test if n_test is None else n_test
@@ -328,29 +401,29 @@ def train(
         dt = d.dt if dt is None else dt
         sampler = uniform(d.low, d.high)
         log(f"data: {system} {params or ''}: {n_traj} trajectories (+{n_test} test), "
-            f"x0 ~ U[{d.low:g}, {d.high:g}]^{sys.state_dim}, t in [0, {t1:g}], dt = {dt:g}")
+            f"x0 ~ U[{d.low:g}, {d.high:g}]^{truth.state_dim}, t in [0, {t1:g}], dt = {dt:g}")
         exc = "multisine" if inputs is not None else None
-        data = generate(sys, n_traj, t1, dt, key=k_data, x0=sampler, excitation=exc)
-        test = generate(sys, n_test, t1, dt, key=k_test, x0=sampler, excitation=exc)
+        data = generate(truth, n_traj, t1, dt, key=k_data, x0=sampler, excitation=exc)
+        test = generate(truth, n_test, t1, dt, key=k_test, x0=sampler, excitation=exc)
         train_set, val_set = data.split((0.8, 0.2), seed=seed)
-        period = d.period
-        if force is None:
-            force = sys.control is not None
+        period = d.period if period is None else period
+        if forcing is None:
+            forcing = truth.control is not None
     else:
         data = load_trajectories(data_file, **(columns or {}))
         if data.n_traj < 3:
             raise ValueError(f"{data_file}: need at least 3 trajectories to split into "
                              f"train/validation/test, got {data.n_traj}")
         train_set, val_set, test = data.split((0.8, 0.1, 0.1), seed=seed)
-        period = 2 * math.pi
-        force = bool(force)
+        period = 2 * math.pi if period is None else period
+        forcing = bool(forcing)
         log(f"data: {data_file}: {data.n_traj} trajectories × {data.n_times} times × "
             f"{data.state_dim} states {_state_names(data.state_dim, data.meta)}; split "
             f"{train_set.n_traj}/{val_set.n_traj}/{test.n_traj}; derivatives "
             f"{data.meta.get('derivatives')}")
         if data.u is not None and inputs is None:
             log(f"warning: the input columns {data.meta['columns']['input']} were read, but the "
-                f"models learn a force F(t) (--force), not a response to measured inputs: "
+                f"models learn a force F(t) (--forcing), not a response to measured inputs: "
                 f"training ignores them")
     if model in ("mlp", "hnn") and (separable or mass is not None):
         raise ValueError(f"--separable/--mass need a port-Hamiltonian model (phnn or "
@@ -366,14 +439,20 @@ def train(
                  {"hamiltonian": structure_options(data.state_dim, dissipation="full",
                                                    separable=separable, kinetic=kinetic,
                                                    mass=mass).get("hamiltonian")})
-    net = _build_model(model, data.state_dim, width=width, depth=depth, force=force,
+    options = model_options(model, options)
+    net = _build_model(model, data.state_dim, width=width, depth=depth, forcing=forcing,
                        t_scale=max(data.horizon, 1e-12), coisotropic=coisotropic, key=k_model,
-                       structure=structure)
+                       structure=structure, options=options)
     if inputs is not None:
         net = _ported(net, inputs, data, model, width=width, depth=depth, structure=structure,
-                      key=k_model)
+                      key=k_model, port_mask=port_mask)
+    elif port_mask is not None:
+        raise ValueError("--port-mask needs --inputs (the port it masks)")
     objective = _build_loss(loss, lam=lam, alpha=alpha, lam_E=lam_E, period=period,
                             centred=centred)
+    if loss_options:
+        objective = loss_with_options(loss, loss_options, lam=lam, alpha=alpha, lam_E=lam_E,
+                                      period=period, centred=centred)
     notes = _noise_notes(train_set, net, loss=loss, centred=centred,
                          names=_state_names(data.state_dim, data.meta), log=log)
     run = {
@@ -383,7 +462,8 @@ def train(
         "model": model, "loss": loss, "loss_name": objective.name, "steps": steps,
         "seed": seed, "batch_size": batch_size, "lr": lr, "width": width, "depth": depth,
         "lam": lam, "centred": centred, "dissipation": dissipation, "separable": separable,
-        "force": force, "coisotropic": coisotropic, "x64": x64, "notes": notes,
+        "forcing": forcing, "period": period, "options": options,
+        "coisotropic": coisotropic, "x64": x64, "notes": notes,
         "data": {"n_train": train_set.n_traj, "n_val": val_set.n_traj, "n_test": test.n_traj,
                  "t1": data.t0 + data.horizon, "dt": data.dt, "meta": data.meta},
     }
@@ -395,18 +475,17 @@ def train(
     log(result.message + f" in {result.train_time:.1f} s")
     train_set.save(out / "train.npz", overwrite=True)
     test.save(out / "test.npz", overwrite=True)
-    if inputs is None:
-        metrics = evaluate(result.model, test, sys, key=eval_key(seed))
-    else:  # the rollout metrics of evaluate() know no inputs: the loss on the test data
-        from .data import make_batch, sample_indices
-
-        metrics = {"test_loss": float(objective(result.model, make_batch(
-            test, *sample_indices(test)))), "inputs": inputs}
+    # a ported model is driven by the test's recorded inputs in every rollout
+    metrics = evaluate(result.model, test, truth, key=eval_key(seed))
+    if inputs is not None:
+        metrics["port"] = inputs
+    if forcing and hasattr(result.model, "force"):
+        metrics["forcing"] = forcing_samples(result.model, test)
     metrics["train_time_s"] = result.train_time
     metrics["best_val_loss"] = result.best_val_loss
     metrics["stopped"] = result.stopped
     metrics["n_params"] = net.n_params()
-    _write_json(out / "metrics.json", metrics)
+    write_json(out / "metrics.json", metrics)
     return metrics
 
 
@@ -427,7 +506,7 @@ def evaluate_dir(directory: Path, *, data_file: Path | None = None, columns: dic
     from .. import systems as registry
     from .data import load_trajectories
     from .evaluate import evaluate
-    from .train import CONFIG_FILE, CheckpointError, _write_json, load
+    from .train import CONFIG_FILE, CheckpointError, load, write_json
 
     directory = Path(directory)
     cfg_path = directory / CONFIG_FILE
@@ -459,14 +538,14 @@ def evaluate_dir(directory: Path, *, data_file: Path | None = None, columns: dic
         raise ValueError(f"the model has {model.state_dim} states but the data "
                          f"{test.state_dim}")
     if reference is not None:
-        sys = registry.get(reference, **(settings or {}))
+        truth = registry.get(reference, **(settings or {}))
     elif settings:
         raise ValueError("--set needs --reference SYSTEM (the true system it parametrises)")
     else:
-        sys = registry.get(run["system"], **run.get("params", {})) if run.get("system") else None
+        truth = registry.get(run["system"], **run.get("params", {})) if run.get("system") else None
     own_seed = run.get("seed", 0)
     seed = own_seed if seed is None else seed
-    metrics = evaluate(model, test, sys, key=eval_key(seed))
+    metrics = evaluate(model, test, truth, key=eval_key(seed))
     same_run = data_file is None and seed == own_seed and reference is None
     old = directory / "metrics.json"
     if same_run and old.exists():
@@ -474,10 +553,22 @@ def evaluate_dir(directory: Path, *, data_file: Path | None = None, columns: dic
         for k in ("train_time_s", "best_val_loss", "stopped", "n_params"):
             if k in previous:
                 metrics[k] = previous[k]
-        _write_json(old, metrics)
+        write_json(old, metrics)
     if out_file is not None:
-        _write_json(out_file, metrics)
+        write_json(out_file, metrics)
     return metrics
+
+
+def forcing_samples(model, data, n: int = 201) -> dict:
+    """The learned force ``F_θ(t)`` on ``n`` times of ``data``'s window (what
+    ``sphnn train --forcing`` learned; compare it with the true forcing)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    t = np.linspace(float(data.t0), float(data.t0 + data.horizon), n)
+    F = np.asarray(jax.vmap(model.force)(jnp.asarray(t)))
+    return {"t": t.tolist(), "F": F.tolist(), "rms": float(np.sqrt(np.mean(F**2)))}
 
 
 def metrics_rows(metrics: dict) -> list[tuple[str, str]]:
@@ -486,7 +577,8 @@ def metrics_rows(metrics: dict) -> list[tuple[str, str]]:
              ("energy_mse", "energy MSE"), ("mae", "mean absolute error"),
              ("mean_state_mse", "state MSE of the mean path"), ("best_val_loss", "best val loss"),
              ("train_time_s", "training time (s)"), ("n_params", "parameters"),
-             ("n_test", "test trajectories"), ("stopped", "training stopped")]
+             ("n_test", "test trajectories"), ("stopped", "training stopped"),
+             ("inputs", "inputs in the rollouts")]
     rows = []
     for key, label in names:
         if key in metrics:

@@ -2,10 +2,10 @@
 
 Every rollout runs on the model's ``as_system()`` (a learned model is a
 system): deterministic models with 16 RK4 steps per sampling interval through
-:func:`sphnn.solve` (or Diffrax's adaptive ``Tsit5``,
-:func:`sphnn.solve_adaptive`) on the test time grid, as Desai et al.
+[`sphnn.solve`][sphnn.solve.solve] (or Diffrax's adaptive ``Tsit5``,
+[`sphnn.solve_adaptive`][sphnn.solve_adaptive]) on the test time grid, as Desai et al.
 integrate theirs with an accurate ODE solver; stochastic models with
-:func:`sphnn.simulate`.
+[`sphnn.simulate`][sphnn.simulate.simulate].
 
 Metrics (Desai et al.): the state MSE ``(1/2N) Σ ((q − q̂)² + (p − p̂)²)``, i.e.
 the mean over trajectories, times and components of the squared error, and
@@ -27,6 +27,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 from ..simulate import simulate
 from ..solve import solve, solve_adaptive
 from .data import Dataset
+from .excitation import replay
 
 
 def rollout(
@@ -42,6 +43,7 @@ def rollout(
     scheme: str | None = None,
     method: str = "rk4",
     sde_substeps: int = 10,
+    u: Float[Array, "P T m"] | None = None,
 ) -> Float[Array, "paths T n"]:
     """Trajectories of a learned model from ``x0`` on the times ``t``.
 
@@ -50,22 +52,27 @@ def rollout(
     ``rtol = atol = 1e-9`` (float64; 1e-6 in float32) on any grid
     (``method="diffrax"``); returns ``(P, T, n)``. Stochastic: ``paths_per_state``
     paths per initial state (``(P·k, T, n)``, state-major) by
-    :func:`sphnn.simulate` with ``sde_substeps`` steps per interval of ``t``
+    [`sphnn.simulate`][sphnn.simulate.simulate] with ``sde_substeps`` steps per interval of ``t``
     (uniform) and ``scheme`` (Heun for a Stratonovich model, else
-    Euler–Maruyama)."""
+    Euler–Maruyama). ``u``: recorded inputs ``(P, T, m)`` of a model with an
+    input port, one row per initial state, held over each interval of ``t``
+    ([`sphnn.nn.excitation.replay`][sphnn.nn.excitation.replay])."""
     x0 = jnp.atleast_2d(jnp.asarray(x0, float))
     t = jnp.asarray(t, float)
     if not getattr(model, "is_stochastic", False):
         return flow(model.as_system(), x0, t, rtol=rtol, atol=atol, substeps=substeps,
-                    method=method)
+                    method=method, u=u)
     dts = _uniform(t)
     if key is None:
         raise ValueError("a stochastic rollout needs a key (jax.random.key(seed))")
-    sys = model.as_system()
+    system = model.as_system()
     if scheme is None:
-        scheme = "heun" if sys.convention == "stratonovich" else "euler_maruyama"
+        scheme = "heun" if system.convention == "stratonovich" else "euler_maruyama"
     X0 = jnp.repeat(x0, paths_per_state, axis=0)
-    traj = simulate(sys, X0, float(t[-1]), float(dts[0]) / sde_substeps, key=key, scheme=scheme,
+    if u is not None:
+        return replay(system, jnp.repeat(jnp.asarray(u, float), paths_per_state, axis=0), X0,
+                      float(t[0]), float(dts[0]), key=key, substeps=sde_substeps, scheme=scheme)
+    traj = simulate(system, X0, float(t[-1]), float(dts[0]) / sde_substeps, key=key, scheme=scheme,
                     save_every=sde_substeps, t0=float(t[0]), keep_increments=False,
                     progress=False)
     return traj.x
@@ -73,12 +80,21 @@ def rollout(
 
 def flow(system, x0: Float[Array, "P n"], t: Float[Array, " T"], *, substeps: int = 16,
          method: str = "rk4", rtol: float | None = None,
-         atol: float | None = None) -> Float[Array, "P T n"]:
+         atol: float | None = None, u: Float[Array, "P T m"] | None = None
+         ) -> Float[Array, "P T n"]:
     """The noise-free flow of ``system`` (``system.noise_free()``) from ``x0`` on
     the times ``t``: ``substeps`` RK4 steps per interval of a uniform grid
     (``method="rk4"``) or Diffrax's adaptive ``Tsit5`` to ``rtol = atol = 1e-9``
-    (float64; 1e-6 in float32) on any grid (``method="diffrax"``)."""
+    (float64; 1e-6 in float32) on any grid (``method="diffrax"``). ``u``:
+    recorded inputs ``(P, T, m)``, held over each interval (RK4 only)."""
     system = system.noise_free()
+    if u is not None:
+        if method != "rk4":
+            raise ValueError("recorded inputs are replayed with method='rk4' (held over each "
+                             f"interval of the grid), got method={method!r}")
+        dts = _uniform(t)
+        return replay(system, u, jnp.atleast_2d(jnp.asarray(x0, float)), float(t[0]),
+                      float(dts[0]), substeps=substeps)
     if method == "rk4":
         dts = _uniform(t)
         return solve(system, x0, float(t[-1]), float(dts[0]) / substeps, scheme="rk4",
@@ -153,7 +169,9 @@ def law_comparison(model, data: Dataset, *, key: PRNGKeyArray, paths_per_state: 
     ``system`` when it is given, else those of the data's paths from that state
     (which needs several per state). Pooling paths from different initial
     states would compare mixtures instead, where the spread of the initial
-    states hides errors in the noise.
+    states hides errors in the noise. For a model with an input port and
+    data with recorded inputs, a group shares its initial state *and* its
+    input sequence, and every path (model and ``system``) is driven by it.
 
     Returns ``t``; per-state moments ``mean_true, mean_model, var_true,
     var_model`` (``(S, T, n)``); ``mean_rel_error`` and ``var_rel_error``, the RMS
@@ -166,12 +184,16 @@ def law_comparison(model, data: Dataset, *, key: PRNGKeyArray, paths_per_state: 
     ``paths_per_state`` and ``truth`` (``"system"``, ``"data"`` or ``None``)."""
     t = np.asarray(data.t[0])
     x = np.asarray(data.x, dtype=np.float64)  # moments in float64 whatever JAX runs in
-    x0, group = np.unique(x[:, 0], axis=0, return_inverse=True)
+    u = recorded_inputs(model, data)
+    start = x[:, 0] if u is None else np.concatenate([x[:, 0], u.reshape(len(u), -1)], 1)
+    _, first, group = np.unique(start, axis=0, return_index=True, return_inverse=True)
     group = np.asarray(group).reshape(-1)
+    x0 = x[first, 0]
+    u0 = None if u is None else u[first]
     S = x0.shape[0]
     k_model, k_true = key, jax.random.fold_in(key, 1)
     xs = np.asarray(rollout(model, jnp.asarray(x0), t, key=k_model,
-                            paths_per_state=paths_per_state, sde_substeps=substeps),
+                            paths_per_state=paths_per_state, sde_substeps=substeps, u=u0),
                     dtype=np.float64)
     xs = xs.reshape(S, paths_per_state, *xs.shape[1:])
     m_mod, v_mod = xs.mean(1), xs.var(1)
@@ -179,10 +201,17 @@ def law_comparison(model, data: Dataset, *, key: PRNGKeyArray, paths_per_state: 
     m_true = v_true = None
     if system is not None:
         dts = _uniform(t)
-        ref = simulate(system, jnp.repeat(jnp.asarray(x0), paths_per_state, axis=0),
-                       float(t[-1]), float(dts[0]) / substeps, key=k_true, save_every=substeps,
-                       t0=float(t[0]), keep_increments=False, progress=False)
-        xr = np.asarray(ref.x, dtype=np.float64).reshape(S, paths_per_state, *xs.shape[2:])
+        X0 = jnp.repeat(jnp.asarray(x0), paths_per_state, axis=0)
+        if u0 is None:
+            ref = simulate(system, X0, float(t[-1]), float(dts[0]) / substeps, key=k_true,
+                           save_every=substeps, t0=float(t[0]), keep_increments=False,
+                           progress=False).x
+        else:
+            ref = replay(system, jnp.repeat(jnp.asarray(u0), paths_per_state, axis=0), X0,
+                         float(t[0]), float(dts[0]), key=k_true, substeps=substeps,
+                         scheme="heun" if system.convention == "stratonovich"
+                         else "euler_maruyama")
+        xr = np.asarray(ref, dtype=np.float64).reshape(S, paths_per_state, *xs.shape[2:])
         m_true, v_true, truth = xr.mean(1), xr.var(1), "system"
     elif np.all(np.bincount(group, minlength=S) >= 2):
         m_true = np.stack([x[group == s].mean(0) for s in range(S)])
@@ -199,16 +228,35 @@ def law_comparison(model, data: Dataset, *, key: PRNGKeyArray, paths_per_state: 
             "n_states": S, "paths_per_state": paths_per_state, "truth": truth}
 
 
-def drift_error(model, system, x: Float[Array, "k n"], t: float = 0.0) -> dict:
-    """Learned drift against the true one at the states ``x``: ``rel_error`` is
+def drift_error(model, system, x: Float[Array, "k n"], t: float = 0.0,
+                u: Float[Array, "k m"] | None = None) -> dict:
+    """Learned drift against the true one at the states ``x`` (and, for a
+    model with an input port, the recorded inputs ``u``): ``rel_error`` is
     the relative RMS ``‖f_θ − f‖ / ‖f‖`` over states and components,
     ``rel_error_per_component`` the same per component."""
     x = jnp.atleast_2d(jnp.asarray(x, float))
-    f_hat = np.asarray(jax.vmap(lambda z: model.drift(t, z))(x))
-    f = np.asarray(jax.vmap(lambda z: system.drift(t, z))(x))
+    if u is None:
+        f_hat = np.asarray(jax.vmap(lambda z: model.drift(t, z))(x))
+        f = np.asarray(jax.vmap(lambda z: system.drift(t, z))(x))
+    else:
+        u = jnp.reshape(jnp.asarray(u, float), (x.shape[0], -1))
+        f_hat = np.asarray(jax.vmap(lambda z, v: model.drift(t, z, v))(x, u))
+        f = np.asarray(jax.vmap(lambda z, v: system.drift(t, z, v))(x, u))
     per = np.sqrt(np.mean((f_hat - f) ** 2, 0) / np.maximum(np.mean(f**2, 0), 1e-300))
     return {"rel_error": float(np.sqrt(np.mean((f_hat - f) ** 2) / np.mean(f**2))),
             "rel_error_per_component": per.tolist()}
+
+
+def recorded_inputs(model, data: Dataset) -> np.ndarray | None:
+    """The data's recorded inputs ``(N, T, m)`` when ``model`` has an input port
+    ([`PortedPHNN`][sphnn.nn.PortedPHNN]) and the data carry them, else ``None``."""
+    if not getattr(model, "has_inputs", False) or data.u is None:
+        return None
+    u = np.asarray(data.u, dtype=np.float64)
+    if u.shape[-1] != model.input_dim:
+        raise ValueError(f"the model has {model.input_dim} input(s) but the data record "
+                         f"{u.shape[-1]}")
+    return u
 
 
 def evaluate(model, test: Dataset, system=None, *, key: PRNGKeyArray | None = None,
@@ -216,21 +264,35 @@ def evaluate(model, test: Dataset, system=None, *, key: PRNGKeyArray | None = No
     """Roll the model out from the test initial states on the test time grid and
     report ``state_mse``, ``energy_mse`` (when the true system is known),
     ``mae`` (the time-averaged MAE) and ``mae_t`` (``(T, n)`` as a list); with a
-    known system also ``drift`` (see :func:`drift_error`, at the test states).
-    For a stochastic model: ``law`` (see :func:`law_comparison`, per initial
-    state, against the system when known), ``mean_state_mse`` (the model's mean
-    path against the true one, or the data) and, with a known system,
-    ``sigma`` (see :func:`diffusion_error`). The same ``key`` gives the same
-    numbers. ``paths_per_state`` sets the Monte Carlo floor of the law errors:
-    two variance estimates from ``P`` paths each differ by about ``2/√P`` of the
-    variance (0.2 at the default 100) even for a perfect model."""
+    known system also ``drift`` (see [`drift_error`][sphnn.nn.evaluate.drift_error], at the test
+    states). For a stochastic model: ``law`` (see
+    [`law_comparison`][sphnn.nn.evaluate.law_comparison], per initial state, against the system when
+    known), ``mean_state_mse`` (the model's mean path against the true one, or the data) and, with a
+    known system, ``sigma`` (see [`diffusion_error`][sphnn.nn.evaluate.diffusion_error]). The same
+    ``key`` gives the same numbers.
+    ``paths_per_state`` sets the Monte Carlo floor of the law errors: two variance estimates from
+    ``P`` paths each differ by about ``2/√P`` of the variance (0.2 at the default 100) even for a
+    perfect model.
+
+    A model with an input port is driven by the test data's recorded inputs
+    (held over each sampling interval, as in training) in every rollout, and
+    so is ``system``; ``inputs`` says which: ``"recorded"``, ``"none"`` (a
+    ported model on data without inputs: unforced) or ``"ignored"`` (the
+    data's inputs, for a model without a port)."""
     t = test.t[0]
     if not np.allclose(np.asarray(test.t), np.asarray(t)[None]):
         raise ValueError("evaluate needs all test trajectories on the same time grid")
     key = jax.random.key(0) if key is None else key
     k1, k2 = jax.random.split(key)
     out: dict = {"n_test": test.n_traj, "t1": float(t[-1]), "model": type(model).__name__}
-    states = test.x.reshape(-1, test.state_dim)[:: max(1, test.x.shape[1] // 50)]
+    stride = max(1, test.x.shape[1] // 50)
+    states = test.x.reshape(-1, test.state_dim)[::stride]
+    u = recorded_inputs(model, test)
+    if getattr(model, "has_inputs", False):
+        out["inputs"] = "none" if u is None else "recorded"
+    elif test.u is not None:
+        out["inputs"] = "ignored"
+    u_states = None if u is None else u.reshape(-1, u.shape[-1])[::stride]
     if getattr(model, "is_stochastic", False):
         law = law_comparison(model, test, key=k1, paths_per_state=paths_per_state,
                              system=system)
@@ -243,11 +305,11 @@ def evaluate(model, test: Dataset, system=None, *, key: PRNGKeyArray | None = No
                                           "coverage", "n_states", "paths_per_state", "truth")}
         if system is not None:
             out["sigma"] = diffusion_error(model, system, states)
-        pred = flow(model.as_system(), test.x[:, 0], t)
+        pred = flow(model.as_system(), test.x[:, 0], t, u=u)
     else:
-        pred = rollout(model, test.x[:, 0], t)
+        pred = rollout(model, test.x[:, 0], t, u=u)
     if system is not None:
-        out["drift"] = drift_error(model, system, states)
+        out["drift"] = drift_error(model, system, states, u=u_states)
     out["state_mse"] = state_mse(test.x, pred)
     mae_t = mae_over_time(test.x, pred)
     out["mae"] = float(jnp.mean(mae_t))
@@ -259,4 +321,4 @@ def evaluate(model, test: Dataset, system=None, *, key: PRNGKeyArray | None = No
 
 
 __all__ = ["diffusion_error", "drift_error", "energy_mse", "evaluate", "flow", "law_comparison",
-           "mae_over_time", "rollout", "state_mse"]
+           "mae_over_time", "recorded_inputs", "rollout", "state_mse"]

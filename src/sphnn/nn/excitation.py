@@ -2,28 +2,28 @@
 
 An *excitation* is a recipe (a frozen description: amplitude, band, hold
 time); ``excitation.sample(key, count, m, t0, t1)`` draws ``count``
-independent realisations as one :class:`Signal` (an ``eqx.Module`` whose
+independent realisations as one [`Signal`][sphnn.nn.excitation.Signal] (an ``eqx.Module`` whose
 array leaves carry a leading ``count`` axis). One realisation is a function
-``u(t, x) -> (m,)`` of time only: what :func:`sphnn.solve` takes as
-``control=``. :func:`drive` simulates a system under one realisation per
+``u(t, x) -> (m,)`` of time only: what [`sphnn.solve`][sphnn.solve.solve] takes as
+``control=``. [`drive`][sphnn.nn.excitation.drive] simulates a system under one realisation per
 trajectory and records the inputs with the states, which is what
 ``sphnn.nn.generate(..., excitation=...)`` calls.
 
 Choices (the standard ones of system identification):
 
-- :class:`Multisine`: ``u(t) = Σ_k a sin(2π f_k t + φ_k)`` with ``K``
+- [`Multisine`][sphnn.nn.excitation.Multisine]: ``u(t) = Σ_k a sin(2π f_k t + φ_k)`` with ``K``
   frequencies evenly spaced on ``[f_min, f_max]`` and independent uniform
   random phases (a random-phase multisine): a flat amplitude spectrum over
   the band, a crest factor near ``√2·√(log K)`` rather than ``√K``, and the
   amplitude ``a = rms·√(2/K)`` so that the per-channel RMS is ``rms``.
-- :class:`FilteredNoise`: white Gaussian noise through a first-order low-pass
-  filter of time constant ``tau`` (an Ornstein–Uhlenbeck process, stationary
+- [`FilteredNoise`][sphnn.nn.excitation.FilteredNoise]: white Gaussian noise through a first-order
+  low-pass filter of time constant ``tau`` (an Ornstein–Uhlenbeck process, stationary
   from the start, standard deviation ``std``), sampled on knots ``hold``
   apart and linearly interpolated: a broadband signal whose bandwidth is
   ``1/(2π tau)``.
-- :class:`Steps`: piecewise-constant levels drawn uniformly from
+- [`Steps`][sphnn.nn.excitation.Steps]: piecewise-constant levels drawn uniformly from
   ``[−amplitude, amplitude]``, switching every ``hold`` time units (a random
-  step sequence: transients and steady-state gains). :func:`drive` applies
+  step sequence: transients and steady-state gains). [`drive`][sphnn.nn.excitation.drive] applies
   them as a zero-order hold (``control_period=hold``), so a stage of the
   scheme never sees the next level early.
 
@@ -32,6 +32,7 @@ Every draw takes an explicit ``jax.random`` key.
 
 from __future__ import annotations
 
+import abc
 import math
 from dataclasses import dataclass
 
@@ -46,8 +47,9 @@ class Signal(eqx.Module):
     batch of them along the leading axis of every leaf (what ``sample``
     returns; ``signal[i]`` picks one, ``jax.vmap`` maps over them)."""
 
+    @abc.abstractmethod
     def __call__(self, t, x=None) -> Float[Array, " m"]:
-        raise NotImplementedError
+        """The excitation ``u(t)`` (``x`` is ignored: an open-loop signal)."""
 
     def __getitem__(self, i) -> Signal:
         return jax.tree_util.tree_map(lambda a: a[i], self)
@@ -215,16 +217,21 @@ def as_excitation(excitation):
 
 
 def drive(system, excitation, X0: Float[Array, "N n"], t0: float, t1: float, dt: float, *,
-          key: PRNGKeyArray, substeps: int | None = None, scheme: str = "euler_maruyama"):
+          key: PRNGKeyArray, substeps: int | None = None, scheme: str = "euler_maruyama",
+          zoh: bool = True):
     """``system`` driven by one realisation of ``excitation`` per trajectory
-    (passed to :func:`sphnn.solve` as ``control=``), saved every ``dt``
+    (passed to [`sphnn.solve`][sphnn.solve.solve] as ``control=``), saved every ``dt``
     (``substeps`` steps of ``scheme`` per interval, default 10; a
     deterministic system is integrated by RK4, default 16 substeps).
 
     Returns ``(xs (N, T, n), us (N, T, m), dxs (N, T, n), energy (N, T), info)``:
-    the input recorded at ``t_k`` is ``u(t_k)`` (the solver evaluates ``u``
-    at every substep); the derivatives are forward differences
-    ``(x_{k+1} − x_k)/Δt`` for a stochastic system and the exact
+    the input recorded at ``t_k`` is ``u(t_k)``. ``zoh=True`` (default): it
+    is applied as a zero-order hold over ``[t_k, t_{k+1})`` (a digital input;
+    exactly what the losses assume, so the recorded samples describe the
+    input completely; [`Steps`][sphnn.nn.Steps] hold their own levels);
+    ``False``: the continuous signal at every stage (the losses' hold then
+    errs by ``½Δt·u̇``, a force bias that a learned potential absorbs); the
+    derivatives are forward differences ``(x_{k+1} − x_k)/Δt`` for a stochastic system and the exact
     ``f(t_k, x_k, u_k)`` for a deterministic one; ``energy`` is ``H(x_k)``."""
     excitation = as_excitation(excitation)
     m = system.input_dim
@@ -241,6 +248,8 @@ def drive(system, excitation, X0: Float[Array, "N n"], t0: float, t1: float, dt:
     hold = getattr(excitation, "hold", None) if isinstance(excitation, Steps) else None
     if hold is not None and abs(hold / h - round(hold / h)) > 1e-9 * (hold / h):
         hold = None  # not on the step grid: evaluated at every stage instead
+    if hold is None and zoh:
+        hold = dt
     xs = _driven_paths(system, signals, X0, keys, t0, h, n_steps, substeps,
                        scheme if stochastic else "rk4", hold)
     ts = t0 + dt * jnp.arange(xs.shape[1], dtype=X0.dtype)
@@ -253,6 +262,7 @@ def drive(system, excitation, X0: Float[Array, "N n"], t0: float, t1: float, dt:
     energy = jax.vmap(jax.vmap(system.hamiltonian))(xs)
     info = {"excitation": excitation.describe(), "substeps": substeps,
             "input_recorded": "u(t_k) at each sampling time",
+            "input_applied": "zero-order hold" if hold is not None else "continuous",
             "derivatives": "forward finite differences" if stochastic
             else "exact f(t, x, u) with the recorded input"}
     if stochastic:
@@ -275,6 +285,39 @@ def _driven_paths(system, signals, X0, keys, t0, h, n_steps, substeps, scheme, h
     return jax.vmap(one)(signals, X0, keys)
 
 
+def recorded(us: Float[Array, "N T m"], t0: float, dt: float) -> KnotSignal:
+    """Recorded inputs as signals, one per trajectory: ``u(t) = u_k`` on
+    ``[t_k, t_{k+1})`` (the zero-order hold the losses assume)."""
+    us = jnp.asarray(us, float)
+    N = us.shape[0]
+    # knots half a step early: floor((t_k − t0)/dt + ½) = k even when t_k is rounded down
+    return KnotSignal(jnp.full((N,), t0 - 0.5 * dt), jnp.full((N,), dt), us, smooth=False)
+
+
+def replay(system, us: Float[Array, "N T m"], X0: Float[Array, "N n"], t0: float, dt: float, *,
+           key: PRNGKeyArray | None = None, substeps: int = 16,
+           scheme: str = "rk4") -> Float[Array, "N T n"]:
+    """``system`` driven by the recorded inputs ``us`` (one row per path, held
+    over each sampling interval ``dt``, as the losses hold them) from ``X0``:
+    the states at ``t0 + k·dt``, ``k = 0..T−1``, with ``substeps`` steps of
+    ``scheme`` per interval (a stochastic system needs ``key`` and an SDE
+    scheme)."""
+    us = jnp.asarray(us, float)
+    X0 = jnp.atleast_2d(jnp.asarray(X0, float))
+    if us.ndim != 3 or us.shape[0] != X0.shape[0] or us.shape[2] != system.input_dim:
+        raise ValueError(f"recorded inputs must have shape (paths, times, m) = "
+                         f"({X0.shape[0]}, T, {system.input_dim}), got {tuple(us.shape)}")
+    if us.shape[1] < 2:
+        raise ValueError(f"recorded inputs need at least 2 times, got {us.shape[1]}")
+    if system.is_stochastic and key is None:
+        raise ValueError("replay: the system is stochastic, pass key=jax.random.key(seed)")
+    substeps = int(substeps)
+    keys = jax.random.split(jax.random.key(0) if key is None else key, X0.shape[0])
+    h = float(dt) / substeps
+    return _driven_paths(system, recorded(us, t0, dt), X0, keys, float(t0), h,
+                         (us.shape[1] - 1) * substeps, substeps, scheme, float(dt))
+
+
 def input_drift(system, ts, xs, us):
     """The vector field ``f(t_k, x_k, u_k)`` at recorded states and inputs."""
     f = lambda t, x, u: system.drift(t, x, u)
@@ -282,4 +325,4 @@ def input_drift(system, ts, xs, us):
 
 
 __all__ = ["EXCITATIONS", "FilteredNoise", "KnotSignal", "Multisine", "MultisineSignal",
-           "Signal", "Steps", "as_excitation", "drive", "input_drift"]
+           "Signal", "Steps", "as_excitation", "drive", "input_drift", "recorded", "replay"]

@@ -2,7 +2,7 @@
 the generator-discrepancy penalty and the coisotropy constraint with an adaptive
 weight (an augmented Lagrangian).
 
-**Generator discrepancy** (:func:`generator_penalty`)::
+**Generator discrepancy** ([`generator_penalty`][sphnn.nn.guidelines.generator_penalty])::
 
     λ mean_i (L_θ H_θ(x_i) − u_iᵀ y_θ(x_i))²,
     L_θ H_θ = ∇H_θᵀ b_θ + ½ tr(Σ_θ Σ_θᵀ ∇²H_θ)          (the full Itô generator)
@@ -18,8 +18,8 @@ learned damping down or the noise up. ``one_sided=True`` penalises only
 ``max(0, LH − uᵀy)²``: the mean-square-passivity inequality ``LH ≤ uᵀy`` at the
 training states, which a dissipative model satisfies without bias.
 
-**Adaptive coisotropy** (:func:`fit_coisotropic`): the paper's "fit λ ≫ 0
-adaptively" as the augmented Lagrangian of the constraint ``r(θ) = 0`` with
+**Adaptive coisotropy** ([`fit_coisotropic`][sphnn.nn.guidelines.fit_coisotropic]): the paper's "fit
+λ ≫ 0 adaptively" as the augmented Lagrangian of the constraint ``r(θ) = 0`` with
 ``r`` the relative coisotropy residual::
 
     r(θ) = √(mean ‖∇H_θᵀΣ_θ‖²) / √(mean ‖∇H_θ‖² ‖Σ_θ‖_F²)
@@ -45,11 +45,11 @@ from .losses import Loss
 
 
 def _lh_minus_supply(model, t, x):
-    sys = model.as_system()
-    u = sys.default_input(t, x) if sys.input_dim else None
-    LH = generator(sys)(t, x, u)
-    if sys.input_dim:
-        LH = LH - jnp.vdot(u, sys.output(t, x))
+    system = model.as_system()
+    u = system.default_input(t, x) if system.input_dim else None
+    LH = generator(system)(t, x, u)
+    if system.input_dim:
+        LH = LH - jnp.vdot(u, system.output(t, x))
     return LH
 
 
@@ -108,9 +108,9 @@ def augmented_coisotropy(lam: float, mu: float) -> Loss:
 
 @dataclass
 class ConstrainedFit:
-    """What :func:`fit_coisotropic` returns: the final :class:`FitResult`,
-    whether the residual met ``tol``, and per outer iteration the multiplier
-    ``lam``, the penalty ``mu`` and the relative ``residual``."""
+    """What [`fit_coisotropic`][sphnn.nn.guidelines.fit_coisotropic] returns: the final
+    [`FitResult`][sphnn.nn.FitResult], whether the residual met ``tol``, and per outer iteration the
+    multiplier ``lam``, the penalty ``mu`` and the relative ``residual``."""
 
     result: object
     converged: bool
@@ -128,9 +128,9 @@ def fit_coisotropic(model, data, loss: Loss, *, tol: float = 1e-2, outer: int = 
                     lam0: float = 0.0, **fit_kwargs) -> ConstrainedFit:
     """Train ``model`` with ``loss`` under the coisotropy constraint by the
     augmented Lagrangian (module docstring): ``outer`` rounds of
-    :func:`sphnn.nn.fit` (``inner_steps`` each, warm-started), stopping as
-    soon as :func:`coisotropy_residual` on the training states is below
-    ``tol``. ``fit_kwargs`` go to :func:`sphnn.nn.fit`."""
+    [`sphnn.nn.fit`][sphnn.nn.fit] (``inner_steps`` each, warm-started), stopping as
+    soon as [`coisotropy_residual`][sphnn.nn.guidelines.coisotropy_residual] on the training states
+    is below ``tol``. ``fit_kwargs`` go to [`sphnn.nn.fit`][sphnn.nn.fit]."""
     from .train import fit
 
     if not getattr(model, "is_stochastic", False):

@@ -1,8 +1,8 @@
 """Transition likelihoods that stay right at coarse sampling: the local-linearisation
 (extended-Kalman) Gaussian likelihood and its filter for partial, noisy observations.
 
-The one-step increment losses of arXiv:2509.06674 (eqs. ``stoch_loss``,
-``stoch_loss_ddphnn``) and the Euler–Maruyama likelihood read ``ΔX`` as
+The one-step increment losses of arXiv:2509.06674 (eqs. (42),
+(44)) and the Euler–Maruyama likelihood read ``ΔX`` as
 ``N(fΔt, ΣΣᵀΔt)``, which is wrong by ``O(Δt)`` in both moments. Here the law of
 ``X_{k+1}`` given ``X_k`` is propagated by the model itself over the sampling
 interval, with the moment equations of the local linearisation::
@@ -10,8 +10,8 @@ interval, with the moment equations of the local linearisation::
     ṁ = f(t, m),      Ṗ = A P + P Aᵀ + Σ(m)Σ(m)ᵀ,      A = ∂f/∂x (t, m)
 
 from ``m(t_k) = x_k, P(t_k) = 0`` (the prediction step of the extended Kalman
-filter). They are integrated by :func:`sphnn.solve` (``scheme="rk4"``,
-``substeps`` steps per interval) on a noise-free :class:`sphnn.PHS` whose
+filter). They are integrated by [`sphnn.solve`][sphnn.solve.solve] (``scheme="rk4"``,
+``substeps`` steps per interval) on a noise-free [`sphnn.PHS`][sphnn.PHS] whose
 extra drift is this moment vector field. For a linear drift and additive noise
 the moments are exact, so the likelihood is the exact one at any ``Δt``; for a
 nonlinear drift it is the local-linearisation (Ozaki/Shoji) approximation,
@@ -37,7 +37,7 @@ from .losses import Loss
 class MomentField(eqx.Module):
     """The moment vector field on ``z = (t, m, vec P)`` (``1 + n + n²``): the
     model is a field of this module so that its parameters stay pytree leaves
-    through :func:`sphnn.solve`'s custom reverse pass."""
+    through [`sphnn.solve`][sphnn.solve.solve]'s custom reverse pass."""
 
     model: eqx.Module
     n: int = eqx.field(static=True)
@@ -58,7 +58,7 @@ def _zero(z):
 
 def moment_system(model, n: int) -> PHS:
     """The moment equations as a noise-free PHS (``H ≡ 0``, ``J = 0``, the
-    field as its extra drift): what :func:`sphnn.solve` integrates."""
+    field as its extra drift): what [`sphnn.solve`][sphnn.solve.solve] integrates."""
     N = 1 + n + n * n
     return PHS(_zero, jnp.zeros((N, N)), extra_drift=MomentField(model, n), name="moments",
                validate=False)
@@ -67,7 +67,7 @@ def moment_system(model, n: int) -> PHS:
 def predict(model, t, x, h, *, P0=None, substeps: int = 4):
     """Mean and covariance ``(m, P)`` of ``X_{t+h}`` given ``X_t ~ N(x, P0)``
     (``P0 = 0``: a known state) by the local-linearisation moment equations
-    (module docstring), ``substeps`` RK4 steps of :func:`sphnn.solve`.
+    (module docstring), ``substeps`` RK4 steps of [`sphnn.solve`][sphnn.solve.solve].
     Traceable in ``t``, ``x``, ``h`` and the model's parameters."""
     n = x.shape[-1]
     P0 = jnp.zeros((n, n), x.dtype) if P0 is None else P0
@@ -99,7 +99,8 @@ def _substeps(substeps) -> int:
     return int(substeps)
 
 
-def ekf_likelihood(substeps: int = 4, jitter: float = 1e-8) -> Loss:
+def ekf_likelihood(substeps: int = 4, jitter: float = 1e-8, *, jacobian: str = "stages",
+                   frozen: bool = False) -> Loss:
     """Local-linearisation Gaussian transition likelihood (module docstring)::
 
         L = mean_k −log N(x_{k+1}; m_θ(t_k + Δt), P_θ(t_k + Δt) + jitter·Δt·I)
@@ -110,18 +111,32 @@ def ekf_likelihood(substeps: int = 4, jitter: float = 1e-8) -> Loss:
     for a degenerate noise (``Σ`` on ``p`` only) ``P`` is still regular since
     ``q`` is driven through ``p``: the likelihood reads the positions too.
     ``jitter`` keeps ``P`` invertible when ``Σ_θ`` is degenerate and ``Δt``
-    tiny."""
+    tiny.
+
+    The moments are batched RK4 steps
+    ([`transition_moments`][sphnn.nn.moments.transition_moments]; a model
+    with a port reads the recorded ``u``). ``jacobian="stages"`` integrates
+    the moment equations above (the numbers of [`predict`][sphnn.nn.likelihood.predict]);
+    ``"start"`` freezes ``A`` and ``Σ_θ`` at ``x_k`` for ``P`` (``O(Δt²)``
+    relative; identical for a linear drift with additive noise), and
+    ``frozen=True`` also keeps ``A`` out of the gradient: the cheap variant
+    network models train with by default ([`sphnn.nn.defaults`][sphnn.nn.defaults])."""
+    from .moments import transition_moments
+
     K = _substeps(substeps)
 
     def fn(model, batch):
         _stochastic(model, "ekf_likelihood")
         n = batch.x.shape[-1]
-        m, P = jax.vmap(lambda t, x, h: predict(model, t, x, h, substeps=K))(
-            batch.t, batch.x, batch.dt)
+        u = batch.u if getattr(model, "has_inputs", False) else None
+        m, P = transition_moments(model, batch.t, batch.x, batch.dt, u, substeps=K,
+                                  jacobian=jacobian, frozen=frozen)
         C = P + jitter * batch.dt[:, None, None] * jnp.eye(n)
         return jnp.mean(gaussian_nll(batch.x_next - m, C))
 
-    return Loss(fn, name=f"ekf(substeps={K})")
+    extra = "" if jacobian == "stages" else f", jacobian={jacobian}" + (", frozen" if frozen
+                                                                           else "")
+    return Loss(fn, name=f"ekf(substeps={K}{extra})")
 
 
 # ------------------------------------------------------------------ filter
@@ -143,7 +158,8 @@ def kalman_filter_loss(observe: Sequence[int] | Array | None = None, obs_noise=0
                        period: float = 2.0, n_windows: int = 64, substeps: int = 4,
                        prior_std: float = 3.0, jitter: float = 1e-8) -> Loss:
     """Negative log-likelihood of partial, noisy observations by the extended
-    Kalman filter, with the prediction step of :func:`ekf_likelihood`::
+    Kalman filter, with the prediction step of
+    [`ekf_likelihood`][sphnn.nn.likelihood.ekf_likelihood]::
 
         y_k = C x_k + v_k,  v_k ~ N(0, diag(obs_noise²))
         predict: (m, P) ← moment equations over Δt from (m, P)

@@ -1,7 +1,7 @@
 """The paper's training objectives (§5), as pure functions ``loss(model, batch) -> scalar``.
 
-Each loss is a :class:`Loss` object: callable, named, and declaring what it
-reads from a :class:`~sphnn.nn.data.Batch` (derivatives, energies, rollout
+Each loss is a [`Loss`][sphnn.nn.losses.Loss] object: callable, named, and declaring what it
+reads from a [`Batch`][sphnn.nn.data.Batch] (derivatives, energies, rollout
 windows). Losses add: ``drift_diffusion_loss(1e2) + coisotropy_penalty(1.0)``.
 
 Averages are over the batch; squared norms are summed over state components,
@@ -10,49 +10,15 @@ as in the paper's formulas.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from ..schemes import RK4, Midpoint
 from ..solve import solve
 from .data import Batch
-
-
-class Loss(eqx.Module):
-    """A named objective ``fn(model, batch) -> scalar`` with its data needs.
-
-    ``needs`` ⊆ {"dx", "energy"}; ``period`` (a time) asks the trainer for
-    rollout windows of ``round(period/dt)`` steps, ``n_windows`` of them per
-    batch."""
-
-    fn: Callable
-    name: str = eqx.field(static=True)
-    needs: frozenset = eqx.field(static=True, default=frozenset())
-    period: float | None = eqx.field(static=True, default=None)
-    n_windows: int = eqx.field(static=True, default=0)
-
-    def __call__(self, model, batch: Batch):
-        return self.fn(model, batch)
-
-    def window_steps(self, dt: float) -> int:
-        """Rollout window length in steps for sampling interval ``dt`` (0: none)."""
-        if self.period is None or self.n_windows == 0:
-            return 0
-        return max(1, round(self.period / dt))
-
-    def __add__(self, other: Loss) -> Loss:
-        if not isinstance(other, Loss):
-            return NotImplemented
-        if self.period is not None and other.period is not None and self.period != other.period:
-            raise ValueError("cannot add two rollout losses with different periods")
-        f, g = self.fn, other.fn
-        return Loss(lambda m, b: f(m, b) + g(m, b), name=f"{self.name} + {other.name}",
-                    needs=self.needs | other.needs,
-                    period=self.period if self.period is not None else other.period,
-                    n_windows=max(self.n_windows, other.n_windows))
+from .loss_base import Loss
+from .models import MLPField
+from .registry import LOSSES  # one table of loss names for the API and the CLI
 
 
 def _need(batch: Batch, field: str, loss: str):
@@ -95,13 +61,13 @@ def _qp(model, batch):
 
 
 qp_loss = Loss(_qp, name="qp", needs=frozenset({"dx"}))
-"""Paper eq. ``loss``: ``L_qp = ‖q̂̇ − q̇‖² + ‖p̂̇ − ṗ‖²`` averaged over the batch
+"""Paper eq. (41): ``L_qp = ‖q̂̇ − q̇‖² + ‖p̂̇ − ṗ‖²`` averaged over the batch
 (the predicted vector field against the observed time derivatives)."""
 
 
 # ------------------------------------------------------- drift-diffusion
 def drift_diffusion_loss(lam: float = 1.0, alpha: float = 0.0, *, centred: bool = False) -> Loss:
-    """Paper eqs. ``stoch_loss`` and ``stoch_loss_ddphnn``::
+    """Paper eqs. (42) and (44)::
 
         L = (1/Δt)‖ΔX − f̂Δt‖² + λ (1/Δt)‖ΔXΔXᵀ − Σ̂Σ̂ᵀΔt‖_F² + α‖Σ̂‖₁
 
@@ -161,7 +127,7 @@ def _rollout(system, x0, t0, h, steps: int, scheme, *, key=None, n_paths=None, s
              adjoint="direct"):
     """States ``(paths, steps + 1, n)`` of ``system`` from ``x0`` at the
     sampling times ``t0 + j h`` (``substeps`` scheme steps each), through
-    :func:`sphnn.solve` (traceable: ``t0`` and ``h`` may be traced)."""
+    [`sphnn.solve`][sphnn.solve.solve] (traceable: ``t0`` and ``h`` may be traced)."""
     return solve(system, x0, None, h / substeps, t0=t0, steps=steps * substeps,
                  save_every=substeps, scheme=scheme, key=key, n_paths=n_paths,
                  keep_increments=False, adjoint=adjoint).x
@@ -182,7 +148,7 @@ def ver_loss(lam_E: float = 1.0, *, period: float = 2 * jnp.pi, n_rollouts: int 
     over one ``period`` (``L = period/Δt`` steps), ``K = n_rollouts`` windows
     per batch. The paper writes ``f_θ = J∇H_θ`` (an HNN); here ``f_θ`` is the
     model's own vector field (with damping and force for a PHNN). Models
-    without a Hamiltonian (:class:`MLPField`) skip ``L_E``.
+    without a Hamiltonian ([`MLPField`][sphnn.nn.MLPField]) skip ``L_E``.
 
     ``rollout_warmup``: the weight of ``L_roll`` ramps linearly from 0 to
     ``rollout_weight`` over this fraction of training (``batch.progress``;
@@ -191,7 +157,7 @@ def ver_loss(lam_E: float = 1.0, *, period: float = 2 * jnp.pi, n_rollouts: int 
     16-wide HNN on the unit spring stays at L_VER ≈ 2.4 for 1500 Adam steps
     without the ramp); with it the vector-field and energy terms first shape
     ``H_θ`` and the rollout term then refines it.
-    The rollout is :func:`sphnn.solve` with the implicit midpoint scheme on the
+    The rollout is [`sphnn.solve`][sphnn.solve.solve] with the implicit midpoint scheme on the
     model's noise-free system (``model.as_system().noise_free()``); its stage
     equation is solved by Newton's method and differentiated by the implicit
     function theorem, or (``solver="fixed_point"``) by 32 fixed-point
@@ -231,14 +197,12 @@ def ver_loss(lam_E: float = 1.0, *, period: float = 2 * jnp.pi, n_rollouts: int 
 
 
 def _no_energy(model) -> bool:
-    from .models import MLPField
-
     return isinstance(model, MLPField)
 
 
 # ------------------------------------------------------------ coisotropy
 def coisotropy_penalty(lam: float = 1.0) -> Loss:
-    """``λ ‖∇H_θᵀ Σ_θ‖²`` averaged over the batch (paper eq. ``eq:coisotropy``
+    """``λ ‖∇H_θᵀ Σ_θ‖²`` averaged over the batch (paper eq. (47)
     as a soft constraint, for models not projected by construction)."""
 
     def fn(model, batch):
@@ -271,7 +235,7 @@ derivatives."""
 def rollout_loss(period: float = 1.0, *, n_windows: int = 16, substeps: int = 4,
                  n_paths: int = 64, scheme: str | None = None, jitter: float = 1e-8,
                  seed: int = 0) -> Loss:
-    """Training by simulation: the model is integrated by :func:`sphnn.solve`
+    """Training by simulation: the model is integrated by [`sphnn.solve`][sphnn.solve.solve]
     over windows of the data (``L = round(period/Δt)`` sampling intervals,
     ``substeps`` scheme steps each) and gradients flow through the scheme.
 
@@ -311,8 +275,8 @@ def rollout_loss(period: float = 1.0, *, n_windows: int = 16, substeps: int = 4,
             xs = _rollout(system, x0, t0, hh, L, sch, key=jax.random.fold_in(key, w),
                           n_paths=n_paths, substeps=substeps)[:, 1:]      # (paths, L, n)
             m = jnp.mean(xs, 0)
-            d = xs - m
-            P = jnp.einsum("pli,plj->lij", d, d) / (n_paths - 1) + jitter * jnp.eye(n)
+            d = xs - m[None]
+            P = jnp.einsum("pli,plj->lij", d, d) / (n_paths - 1) + jitter * jnp.eye(n)[None]
             chol = jnp.linalg.cholesky(P)
             z = jax.vmap(lambda c, v: jax.scipy.linalg.solve_triangular(c, v, lower=True))(
                 chol, obs[1:] - m)
@@ -327,19 +291,15 @@ def rollout_loss(period: float = 1.0, *, n_windows: int = 16, substeps: int = 4,
                 period=float(period), n_windows=int(n_windows))
 
 
-def _coarse(name: str):
-    # The coarse-sampling likelihoods import Loss from here: looked up lazily.
-    def build(**kw):
-        from . import likelihood, splitting
-
-        return {"ekf": likelihood.ekf_likelihood, "kalman": likelihood.kalman_filter_loss,
-                "split": splitting.splitting_likelihood}[name](**kw)
-    return build
+def qp_loss_factory(**_):
+    """``L_qp`` has no options: the loss itself (the ``"qp"`` entry of ``LOSSES``)."""
+    return qp_loss
 
 
-LOSSES = {"qp": lambda **kw: qp_loss, "dd": drift_diffusion_loss, "ver": ver_loss,
-          "nll": gaussian_nll_loss, "rk4": lambda **kw: rk4_loss, "rollout": rollout_loss,
-          "ekf": _coarse("ekf"), "split": _coarse("split"), "kalman": _coarse("kalman")}
+def rk4_loss_factory(**_):
+    """The RK4 loss has no options: the loss itself (the ``"rk4"`` entry of ``LOSSES``)."""
+    return rk4_loss
+
 
 __all__ = ["LOSSES", "Loss", "coisotropy_penalty", "drift_diffusion_loss", "gaussian_nll_loss",
            "qp_loss", "rk4_loss", "rollout_loss", "ver_loss"]

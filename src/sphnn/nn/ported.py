@@ -1,21 +1,21 @@
 """Port-Hamiltonian networks with input ports, and networks of learned parts.
 
 A learned *part* with a port (arXiv 2509.06674, eq. (2.1) with the control
-term; the paper's ``new``/``eq:phs_drift``)::
+term; the paper's eqs. (33)/(49))::
 
     dX = [(J − R_θ(X)) ∇H_θ(X) + G u] dt + Σ_θ(X) dW,       y = Gᵀ ∇H_θ(X)
 
-is :class:`PortedPHNN`: the energy, damping and (for the stochastic variant)
-noise networks of :class:`~sphnn.nn.PHNN` / :class:`~sphnn.nn.StochasticPHNN`
+is [`PortedPHNN`][sphnn.nn.ported.PortedPHNN]: the energy, damping and (for the stochastic variant)
+noise networks of [`PHNN`][sphnn.nn.PHNN] / [`StochasticPHNN`][sphnn.nn.StochasticPHNN]
 (composed, not re-implemented), plus an input port ``G`` that is known (an
 ``(n, m)`` array, or ``[0; I]`` for ``x = (q, p)``) or learned as a free
 constant matrix ``G_θ ∈ R^{n×m}`` (``G="learned"``, initialised at ``[0; I]``
 when ``m = n/2``). Its drift takes the recorded input, ``f_θ(t, x, u)``: the
-losses :func:`~sphnn.nn.qp_loss`, :func:`~sphnn.nn.drift_diffusion_loss` and
-:func:`~sphnn.nn.gaussian_nll_loss` read ``u`` from the batch. Its
-:meth:`PortedPHNN.as_system` is a :class:`sphnn.PHS` with that ``G`` and the
-output ``y = Gᵀ∇H_θ``, so :func:`sphnn.interconnect` composes learned parts
-as it does hand-written ones; ``sphnn.replicate(model.as_system(), N)`` makes
+losses [`qp_loss`][sphnn.nn.qp_loss], [`drift_diffusion_loss`][sphnn.nn.drift_diffusion_loss] and
+[`gaussian_nll_loss`][sphnn.nn.gaussian_nll_loss] read ``u`` from the batch. Its
+[`PortedPHNN.as_system`][sphnn.nn.ported.PortedPHNN.as_system] is a [`sphnn.PHS`][sphnn.PHS] with
+that ``G`` and the output ``y = Gᵀ∇H_θ``, so [`sphnn.interconnect`][sphnn.interconnect.interconnect]
+composes learned parts as it does hand-written ones; ``sphnn.replicate(model.as_system(), N)`` makes
 ``N`` weight-tied copies (one vectorised group, matrix-free beyond 64
 states).
 
@@ -25,10 +25,10 @@ preserving coupling give a composite whose deterministic part satisfies
 the level sets of ``H_θ``, read in the Stratonovich sense) every part, and so
 the composite, is also mean-square passive (``check_passivity(kind="msp")``).
 
-:func:`spring_network` closes ``N`` copies of a part with ``N`` (ring) or
-``N − 1`` (chain) linear springs between neighbouring ports, and
-:class:`NetworkModel` is one weight-tied part learned from trajectories of a
-whole network (when the parts cannot be measured alone).
+[`spring_network`][sphnn.nn.ported.spring_network] closes ``N`` copies of a part with ``N`` (ring)
+or ``N − 1`` (chain) linear springs between neighbouring ports, and
+[`NetworkModel`][sphnn.nn.ported.NetworkModel] is one weight-tied part learned from trajectories of
+a whole network (when the parts cannot be measured alone).
 """
 
 from __future__ import annotations
@@ -44,7 +44,52 @@ from jaxtyping import Array, Float, PRNGKeyArray
 from ..interconnect import damper, gyrator, interconnect, replicate, spring
 from ..structure import PHS
 from .losses import Loss
-from .models import MODELS, PHNN, LearnedModel, StochasticPHNN
+from .models import PHNN, LearnedModel, StochasticPHNN
+from .parts import mlp
+
+
+class MechanicalEnergy(eqx.Module):
+    """A mechanical part's energy, quadratic with a learned correction::
+
+        H_θ(q, p) = ½ pᵀM_θ⁻¹p + ½ qᵀK_θq + V_θ(q),   M_θ⁻¹ = L_M L_Mᵀ + εI,  K_θ = L_K L_Kᵀ
+
+    (learned inverse mass and stiffness, both SPD; ``V_θ`` an MLP of ``q``
+    whose last layer starts at ``0.1×`` its default scale). Pass it as
+    ``PortedPHNN(..., hamiltonian=MechanicalEnergy(d, key=...))``.
+
+    Why: a tanh MLP is bounded, so a plain MLP potential can only imitate the
+    ``½kq²`` of a linear spring over the range of the data, with errors of a
+    few per cent of the force that neither more data nor more steps remove
+    (measured on the ``compositional`` experiment's oscillator: ``V′(q) − kq``
+    wobbles by ±0.05 at 64 or 256 trajectories and 1500 or 4000 steps) and
+    that a network of the parts integrates into a biased mean. The quadratic
+    terms carry the linear part exactly (a parametric, statistically
+    efficient estimate), the MLP only what is left."""
+
+    L_mass: Float[Array, "d d"]
+    L_stiff: Float[Array, "d d"]
+    V_net: eqx.nn.MLP
+    d: int = eqx.field(static=True)
+
+    def __init__(self, d: int = 1, *, width: int = 16, depth: int = 2, activation: str = "tanh",
+                 key: PRNGKeyArray):
+        self.d = int(d)
+        self.L_mass = jnp.eye(self.d)
+        self.L_stiff = jnp.eye(self.d)
+        self.V_net = mlp(self.d, "scalar", width, depth, activation, key, final_scale=0.1)
+
+    def inverse_mass(self) -> Float[Array, "d d"]:
+        return self.L_mass @ self.L_mass.T + 1e-6 * jnp.eye(self.d)
+
+    def stiffness(self) -> Float[Array, "d d"]:
+        return self.L_stiff @ self.L_stiff.T
+
+    def potential(self, q):
+        return 0.5 * q @ self.stiffness() @ q + self.V_net(q)
+
+    def __call__(self, x):
+        q, p = x[: self.d], x[self.d:]
+        return 0.5 * p @ self.inverse_mass() @ p + self.potential(q)
 
 
 def _port(G, n: int, input_dim: int | None):
@@ -69,21 +114,43 @@ def _port(G, n: int, input_dim: int | None):
     return tuple(tuple(float(v) for v in row) for row in Gm), Gm.shape[1], False
 
 
+def _port_mask(G_mask, n: int, m: int) -> tuple | None:
+    """The 0/1 ``(n, m)`` pattern of the learned entries of ``G`` (``None``: none)."""
+    if G_mask is None:
+        return None
+    K = np.asarray(G_mask, dtype=float)
+    if K.shape != (n, m) or not np.all((K == 0) | (K == 1)):
+        raise ValueError(f"G_mask must be a 0/1 pattern of shape ({n}, {m}) (1: a learned entry "
+                         f"of G), got {np.asarray(G_mask).tolist()}")
+    return tuple(tuple(float(v) for v in row) for row in K)
+
+
 class PortedPHNN(LearnedModel):
     """A port-Hamiltonian network with an input port (module docstring)::
 
         dX = [(J − R_θ)∇H_θ + G u] dt (+ Σ_θ dW),    y = Gᵀ∇H_θ
 
-    Parameters
-    ----------
-    state_dim: ``n``.
-    G: ``"default"`` (``[0; I]``: a force on each momentum), a known ``(n, m)``
-        array, or ``"learned"`` (a free ``n × m`` matrix; ``input_dim`` = m).
-    stochastic: ``True`` (default): the noise, damping and energy networks of
-        :class:`StochasticPHNN` (options ``damping``, ``diffusion``,
-        ``noise_dim``, ``R_mask``, ``noise_mask``, ``coisotropic``,
-        ``hamiltonian=Separable(...)``, …, passed through); ``False``: those of
-        :class:`PHNN` (``damping``, ``hamiltonian``, …; ``n`` even).
+    **Parameters**
+
+    - `state_dim`: ``n``.
+    - `G`: ``"default"`` (``[0; I]``: a force on each momentum), a known ``(n, m)``
+      array, or ``"learned"`` (a free ``n × m`` matrix; ``input_dim`` = m).
+    - `G_mask`: what is known of ``G`` when only part of it is: a 0/1 ``(n, m)``
+      pattern ``K`` of the learned entries, ``G = G₀ ∘ (1 − K) + G_θ ∘ K``
+      with ``G₀`` the known part (the array or ``"default"`` given as ``G``,
+      which also starts ``G_θ``; zero for ``G="learned"``, so that the mask is
+      a stated sparsity pattern of a learned port).
+    - `stochastic`: ``True`` (default): the noise, damping and energy networks of
+      [`StochasticPHNN`][sphnn.nn.StochasticPHNN] (options ``damping``, ``diffusion``,
+      ``noise_dim``, ``R_mask``, ``noise_mask``, ``coisotropic``,
+      ``hamiltonian=Separable(...)``, …, passed through); ``False``: those of
+      [`PHNN`][sphnn.nn.PHNN] (``damping``, ``hamiltonian``, …; ``n`` even).
+    - `energy`: ``None`` (the core's energy network, as its options say) or
+      ``"mechanical"``: [`MechanicalEnergy`][sphnn.nn.ported.MechanicalEnergy],
+      ``½pᵀM_θ⁻¹p + ½qᵀK_θq + V_θ(q)`` (learned SPD mass and stiffness, an
+      MLP correction of ``width``/``depth``): the better-posed choice for a
+      mechanical part with ``x = (q, p)`` (not with ``coisotropic=True``,
+      whose noise is built on the core's own energy network).
 
     The training data must carry the inputs (``Dataset.u``); ``drift(t, x, u)``
     with ``u=None`` is the unforced model.
@@ -92,17 +159,24 @@ class PortedPHNN(LearnedModel):
     core: PHNN | StochasticPHNN
     G_param: Float[Array, "n m"] | None
     G_fixed: tuple | None = eqx.field(static=True)
+    G_pattern: tuple | None = eqx.field(static=True)
     n: int = eqx.field(static=True)
     m: int = eqx.field(static=True)
     stochastic: bool = eqx.field(static=True)
 
     def __init__(self, state_dim: int = 2, *, G="default", input_dim: int | None = None,
-                 stochastic: bool = True, width: int = 64, depth: int = 2,
+                 G_mask=None, stochastic: bool = True, width: int = 64, depth: int = 2,
                  activation: str = "tanh", core: dict | None = None,
-                 key: PRNGKeyArray | None = None, **options):
+                 energy: str | None = None, key: PRNGKeyArray | None = None, **options):
         n = int(state_dim)
         kc, kg = jax.random.split(jax.random.key(0) if key is None else key)
+        if energy not in (None, "mechanical"):
+            raise ValueError(f"energy must be None or 'mechanical', got {energy!r}")
+        if energy and (n % 2 or options.get("coisotropic") or "hamiltonian" in options):
+            raise ValueError("energy='mechanical' needs an even state_dim (x = (q, p)), and "
+                             "neither coisotropic=True nor a hamiltonian= option")
         self.G_fixed, m, learned = _port(G, n, input_dim)
+        self.G_pattern = _port_mask(G_mask, n, m)
         self.n, self.m, self.stochastic = n, m, bool(stochastic)
         cls = StochasticPHNN if self.stochastic else PHNN
         if core is not None:
@@ -114,16 +188,26 @@ class PortedPHNN(LearnedModel):
             extra = {"G": None} if self.stochastic else {}
             self.core = cls(n, width=width, depth=depth, activation=activation, key=kc,
                             **extra, **options)
+        core_config = self.core.config()  # the skeleton; the energy is rebuilt from `energy`
+        if energy:
+            H = MechanicalEnergy(n // 2, width=width, depth=depth, activation=activation,
+                                 key=jax.random.fold_in(kc, 1))
+            self.core = eqx.tree_at(lambda c: c.H_net, self.core, H)
         if learned:
             init = (np.concatenate([np.zeros((n // 2, m)), np.eye(m)]) if 2 * m == n
                     else 0.1 * np.asarray(jax.random.normal(kg, (n, m))))
+            if self.G_pattern is not None:
+                init = init * np.asarray(self.G_pattern)
             self.G_param = jnp.asarray(init, dtype=float)
+        elif self.G_pattern is not None:  # known G₀, its masked entries learned from G₀
+            self.G_param = jnp.asarray(self.G_fixed, dtype=float)
         else:
             self.G_param = None
         G_cfg = "learned" if learned else [list(r) for r in self.G_fixed]
         self.config_json = json.dumps(dict(
             state_dim=n, G=G_cfg, input_dim=m, stochastic=self.stochastic, width=width,
-            depth=depth, activation=activation, core=self.core.config()))
+            G_mask=None if self.G_pattern is None else [list(r) for r in self.G_pattern],
+            depth=depth, activation=activation, energy=energy, core=core_config))
 
     # ----------------------------------------------------------- pieces
     @property
@@ -139,7 +223,12 @@ class PortedPHNN(LearnedModel):
         return self.m
 
     def G_matrix(self) -> Float[Array, "n m"]:
-        """The port ``G`` (known, or the learned ``G_θ``)."""
+        """The port ``G``: known, the learned ``G_θ``, or with ``G_mask`` the
+        known part plus the learned entries ``G₀ ∘ (1 − K) + G_θ ∘ K``."""
+        if self.G_pattern is not None:
+            K = jnp.asarray(self.G_pattern)
+            G0 = 0.0 if self.G_fixed is None else jnp.asarray(self.G_fixed)
+            return G0 * (1 - K) + self.G_param * K
         return self.G_param if self.G_param is not None else jnp.asarray(self.G_fixed)
 
     def hamiltonian(self, x: Float[Array, " n"]) -> Float[Array, ""]:
@@ -152,7 +241,7 @@ class PortedPHNN(LearnedModel):
 
     # ----------------------------------------------------------- system
     def as_system(self, *, validate: bool = False) -> PHS:
-        """The part as a :class:`sphnn.PHS`: the core's ``H_θ, J, R_θ, Σ_θ``
+        """The part as a [`sphnn.PHS`][sphnn.PHS]: the core's ``H_θ, J, R_θ, Σ_θ``
         (convention included) with the port ``G``, no default input."""
         s = self.core.as_system()
         return PHS(s.hamiltonian, s.J, R=s.R, G=self.G_matrix(), noise=s.noise,
@@ -170,8 +259,6 @@ class PortedPHNN(LearnedModel):
         return self.core.diffusion(t, x) if self.stochastic else None
 
 
-MODELS["PortedPHNN"] = PortedPHNN  # so that sphnn.nn.save / load know it
-
 
 # -------------------------------------------------------------- networks
 TOPOLOGIES = ("ring", "chain")
@@ -181,7 +268,8 @@ def spring_network(part: PHS, N: int, *, topology: str = "ring", stiffness: floa
                    damping: float = 0.0, name: str | None = None) -> PHS:
     """``N`` copies of a one-port part (``input_dim = 1``: a force in, a
     velocity out) joined by linear springs ``H_s = κQ²/2`` between
-    neighbours, as :func:`sphnn.interconnect` of two replicated groups::
+    neighbours, as [`sphnn.interconnect`][sphnn.interconnect.interconnect] of two replicated
+    groups::
 
         Q̇_n = y_{n+1} − y_n,    u_n = κQ_n − κQ_{n−1} (− β(2y_n − y_{n+1} − y_{n−1}))
 
@@ -213,7 +301,7 @@ def spring_network(part: PHS, N: int, *, topology: str = "ring", stiffness: floa
 
 class NetworkModel(LearnedModel):
     """One weight-tied part learned from trajectories of a whole network:
-    the model's system is :func:`spring_network` of ``N`` copies of
+    the model's system is [`spring_network`][sphnn.nn.ported.spring_network] of ``N`` copies of
     ``part.as_system()`` (known topology and springs), so every copy shares
     the same ``H_θ, R_θ, Σ_θ`` and the losses fit them to the network's
     increments. ``with_size(N')`` moves the learned part to a network of
@@ -276,12 +364,12 @@ def transition_loss(lam: float = 1.0, *, substeps: int = 1) -> Loss:
     ``Φ_θ`` is ``substeps`` classical RK4 steps of the model's Itô drift
     ``f_θ(t, x, u_k)`` with the input held at its recorded value (``u_k``;
     none for a model without a port): the conditional mean of ``X_{t+Δt}`` to
-    ``O(Δt⁴)`` for a linear model, where :func:`~sphnn.nn.drift_diffusion_loss`'s
+    ``O(Δt⁴)`` for a linear model, where [`drift_diffusion_loss`][sphnn.nn.drift_diffusion_loss]'s
     Euler residual ``ΔX − fΔt`` carries the ``½A²Δt`` bias that the
     port-Hamiltonian structure turns into a damping bias (measured: +16 % on a
     damped oscillator at Δt = 0.05, since ``q̇ = ∂H/∂p`` cannot absorb it).
     The second term is the centred drift–diffusion term (paper eq.
-    ``stoch_loss``, centred on the RK4 mean); it is skipped for a
+    (42), centred on the RK4 mean); it is skipped for a
     deterministic model. Valid for additive noise and, to ``O(Δt)``, for
     state-dependent noise."""
     substeps = int(substeps)
@@ -317,4 +405,5 @@ def transition_loss(lam: float = 1.0, *, substeps: int = 1) -> Loss:
     return Loss(fn, name=f"transition(λ={lam:g}, substeps={substeps})")
 
 
-__all__ = ["TOPOLOGIES", "NetworkModel", "PortedPHNN", "spring_network", "transition_loss"]
+__all__ = ["TOPOLOGIES", "MechanicalEnergy", "NetworkModel", "PortedPHNN", "spring_network",
+           "transition_loss"]

@@ -18,7 +18,7 @@ density gives the pseudo-likelihood::
     −log p(x_{k+1} | x_k) = −log N(φ_{−h/2}(x_{k+1}); μ_h(φ_{h/2}(x_k)), Ω_h)
                             − log |det Dφ_{−h/2}(x_{k+1})|
 
-The flows are integrated by :func:`sphnn.solve` (RK4) on a noise-free PHS
+The flows are integrated by [`sphnn.solve`][sphnn.solve.solve] (RK4) on a noise-free PHS
 whose extra drift carries ``±N`` and the Liouville term ``±tr ∂N/∂x`` (so the
 log-determinant comes with the flow). For a linear model (``N ≡ 0``) it is the
 exact likelihood at any ``Δt``; otherwise the estimator is consistent with an
@@ -64,13 +64,13 @@ def _zero(z):
 
 def nonlinear_flow(model, A, b, t, y, s, sign: float, substeps: int):
     """``(φ_{sign·s}(y), log|det Dφ_{sign·s}(y)|)`` from time ``t`` (RK4 through
-    :func:`sphnn.solve`)."""
+    [`sphnn.solve`][sphnn.solve.solve])."""
     n = y.shape[0]
     N = n + 2
-    sys = PHS(_zero, jnp.zeros((N, N)), extra_drift=NonlinearField(model, A, b, sign),
+    system = PHS(_zero, jnp.zeros((N, N)), extra_drift=NonlinearField(model, A, b, sign),
               name="nonlinear part", validate=False)
     z0 = jnp.concatenate([jnp.reshape(jnp.asarray(t, y.dtype), (1,)), y, jnp.zeros((1,), y.dtype)])
-    z = solve(sys, z0, None, s / substeps, steps=substeps, scheme="rk4",
+    z = solve(system, z0, None, s / substeps, steps=substeps, scheme="rk4",
               keep_increments=False, adjoint="direct").x[0, -1]
     return z[1: 1 + n], z[-1]
 
@@ -83,13 +83,15 @@ def expm(M: Float[Array, "k k"], *, squarings: int = 8, order: int = 12) -> Floa
     parts met here have ``‖A h‖ ≲ 10``."""
     X = M / 2.0**squarings
     eye = jnp.eye(M.shape[0], dtype=M.dtype)
-    E, term = eye, eye
-    for k in range(1, order + 1):
+
+    def taylor(k, carry):
+        E, term = carry
         term = term @ X / k
-        E = E + term
-    for _ in range(squarings):
-        E = E @ E
-    return E
+        return E + term, term
+
+    # loops, not unrolled Python: a quarter less compile time in a vmapped loss
+    E, _ = jax.lax.fori_loop(1, order + 1, taylor, (eye, eye))
+    return jax.lax.fori_loop(0, squarings, lambda _, E: E @ E, E)
 
 
 def linear_transition(A: Float[Array, "n n"], b: Float[Array, " n"], Q: Float[Array, "n n"], h):

@@ -9,15 +9,16 @@ log-variance from two affine maps of its input, and samples in the forward pass:
 with ``ε ~ N(0, I)`` drawn from the network's ``key``; the last layer is
 affine. The activation regulariser of SE-SNN is the KL divergence of each
 layer's Gaussian to ``N(0, I)``, ``½ Σ (μ² + s² − log s² − 1)``, averaged over
-units and layers (:meth:`StochasticMLP.regulariser`).
+units and layers
+([`StochasticMLP.regulariser`][sphnn.nn.stochastic_layers.StochasticMLP.regulariser]).
 
 Randomness is explicit: a network without a key (``key=None``) is its mean
 network (``ε = 0``, what evaluation and simulation use); ``net.resample(key)``
 returns the same weights with a key, and the same key gives the same outputs.
 One draw per forward pass is shared by every sample of a vmapped batch, so
 ``H_θ`` stays a smooth function of ``x`` within a pass (``∇²H`` and the Itô
-correction are defined). :func:`with_layer_noise` wraps a loss so that
-:func:`sphnn.nn.fit` trains on a fresh draw each step from an explicit key.
+correction are defined). [`with_layer_noise`][sphnn.nn.stochastic_layers.with_layer_noise] wraps a
+loss so that [`sphnn.nn.fit`][sphnn.nn.fit] trains on a fresh draw each step from an explicit key.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, PRNGKeyArray
 
-from .losses import Loss
+from .loss_base import Loss
 
 
 class StochasticMLP(eqx.Module):
@@ -112,7 +113,7 @@ def _is_stochastic_mlp(v) -> bool:
 
 
 def stochastic_networks(model) -> list:
-    """The :class:`StochasticMLP` parts of a model."""
+    """The [`StochasticMLP`][sphnn.nn.stochastic_layers.StochasticMLP] parts of a model."""
     leaves = jax.tree_util.tree_leaves(model, is_leaf=_is_stochastic_mlp)
     return [v for v in leaves if isinstance(v, StochasticMLP)]
 
@@ -133,7 +134,7 @@ def resample(model, key: PRNGKeyArray | None):
 def with_layer_noise(loss: Loss, key: PRNGKeyArray, beta: float = 1e-3) -> Loss:
     """Train through the stochastic layers: each evaluation draws the layers'
     noise from ``fold_in(key, step)`` (the step read from ``batch.progress``,
-    which :func:`sphnn.nn.fit` sets to ``step/steps``) and adds ``beta`` times
+    which [`sphnn.nn.fit`][sphnn.nn.fit] sets to ``step/steps``) and adds ``beta`` times
     the mean SE-SNN activation regulariser at the batch states."""
 
     def fn(model, batch):

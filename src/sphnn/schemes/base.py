@@ -2,11 +2,12 @@
 
 A scheme is a small immutable object that *declares* what it is (its strong
 and weak order, the calculus it converges to, what it preserves) and offers one
-pure ``step``; :func:`sphnn.solve` is the only driver loop.
+pure ``step``; [`sphnn.solve`][sphnn.solve.solve] is the only driver loop.
 """
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Callable
 from typing import ClassVar
 
@@ -17,13 +18,13 @@ Control = Callable[[Float[Array, ""], Float[Array, " n"]], Float[Array, " m"]]
 
 
 class AbstractScheme(eqx.Module):
-    """One step ``x_k -> x_{k+1}`` of an SDE scheme for a :class:`sphnn.PHS`.
+    """One step ``x_k -> x_{k+1}`` of an SDE scheme for a [`sphnn.PHS`][sphnn.PHS].
 
     ``step(system, t, h, x, dW, control)`` returns ``(x_next, aux)`` where ``aux``
     is a dict of per-step scalars: an implicit scheme reports ``"converged"``
     and its discrete energy balance terms (``"dissipated"``, ``"supplied"``,
     ``"injected"``, ``"noise"``, and ``"supplied_noise"`` with control
-    drivers; see :mod:`sphnn.schemes.collocation`); an explicit scheme
+    drivers; see [`sphnn.schemes.collocation`][sphnn.schemes.collocation]); an explicit scheme
     returns ``{}``. ``control(t, x)`` is the
     input feedback (the system's default input when the simulation is given
     none); a scheme evaluates it where its stages need it, and passes the
@@ -31,6 +32,8 @@ class AbstractScheme(eqx.Module):
     its derivative.
     """
 
+    # declared by every final scheme (eqx.AbstractClassVar cannot be used here: this
+    # module's annotations are strings, which Equinox's abstract markers refuse)
     name: ClassVar[str]
     strong_order: ClassVar[float]
     weak_order: ClassVar[float]
@@ -39,5 +42,6 @@ class AbstractScheme(eqx.Module):
     implicit: ClassVar[bool] = False
     deterministic_only: ClassVar[bool] = False
 
+    @abc.abstractmethod
     def step(self, system, t, h, x, dW, control: Control):
-        raise NotImplementedError
+        """``(x_next, aux)``: one step from ``x`` at ``t`` with increments ``dW``."""

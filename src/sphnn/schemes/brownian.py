@@ -29,7 +29,7 @@ def increments(
 
     ``factor`` is ``L`` with ``L Lᵀ = C``; ``truncate = k`` clips each standard
     increment to ``|ΔW| ≤ A_h`` (the truncated Gaussian of Definition
-    ``def:dsphs``, needed by implicit schemes whose stage equations are only
+    8, needed by implicit schemes whose stage equations are only
     solvable for bounded increments)."""
     xi = jax.random.normal(jax.random.fold_in(key, step), shape, dtype=jnp.result_type(h))
     dW = jnp.sqrt(h) * xi

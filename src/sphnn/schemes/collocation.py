@@ -2,8 +2,8 @@
 discrete-time port-Hamiltonian systems of Kotyczka & Lefèvre.
 
 The s-stage Gauss method is applied to the *frozen-noise* field
-``f(x) + B(x) ΔW/h`` over one step (Definition ``def:dsphs``, paper eq.
-``dsphs``, with the same tableau for drift and noise)::
+``f(x) + B(x) ΔW/h`` over one step (Definition 8, paper eq.
+(35), with the same tableau for drift and noise)::
 
     X_i  = x + Σ_j a_ij K_j,        K_j = h f(t_j, X_j) + B(X_j) ΔW,   t_j = t + c_j h
     x'   = x + Σ_i b_i K_i
@@ -33,22 +33,22 @@ noise; weak order 1 (2 for additive noise). Deterministic order 2s.
 The stage equations, in the increments ``Z_i = X_i − x`` (well scaled, O(h)),
 are solved from the explicit Euler predictor ``Z_i = c_i (h f(x) + B(x) ΔW)``
 with the Cauchy criterion ``|ΔZ| ≤ atol + rtol |Z|`` (defaults ``1e-12`` in
-float64, ``1e-5`` in float32) by the scheme's ``iteration`` (:func:`newton_solve`):
-by default (``"auto"``) the simplified Newton method whose matrix
-``I − A ⊗ ∂k/∂x(x)`` is built from one ``n × n`` Jacobian and inverted once per
-step (for s = 2 through its commuting ``n × n`` blocks), for up to
-:data:`DENSE_LIMIT` unknowns, and the matrix-free Newton–Krylov method (GMRES on
+float64, ``1e-5`` in float32) by the scheme's ``iteration``
+([`newton_solve`][sphnn.schemes.collocation.newton_solve]): by default (``"auto"``) the simplified
+Newton method whose matrix ``I − A ⊗ ∂k/∂x(x)`` is built from one ``n × n`` Jacobian and inverted
+once per step (for s = 2 through its commuting ``n × n`` blocks), for up to
+`DENSE_LIMIT` unknowns, and the matrix-free Newton–Krylov method (GMRES on
 Jacobian-vector products) above; ``"picard"`` (fixed point with a contraction
 bound) is the cheapest for large non-stiff networks, ``"newton"`` the full
 Newton of Optimistix. Failure to converge within ``max_steps`` is reported as
-``aux["converged"] = False``, which :func:`sphnn.simulate` turns into an error
+``aux["converged"] = False``, which [`sphnn.simulate`][sphnn.simulate.simulate] turns into an error
 naming the step, time and path (``sphnn.solve`` returns it as the path's
 status).
 """
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import ClassVar, final
 
 import equinox as eqx
 import jax
@@ -57,7 +57,7 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
-from ..structure import matvec, rmatvec
+from ..operators import matvec, rmatvec
 from .base import AbstractScheme
 
 _S3 = np.sqrt(3.0)
@@ -108,7 +108,7 @@ def control_port_noise(system, x, u, dWc):
     return system.control_noise * matvec(system.G_at(x), u * dWc)
 
 
-#: The stage solvers of :class:`AbstractImplicitScheme` (``iteration=``).
+#: The stage solvers of `AbstractImplicitScheme` (``iteration=``).
 ITERATIONS = ("auto", "simplified", "newton", "krylov", "picard", "fixed_point")
 #: Unknowns up to which ``iteration="auto"`` factors a dense Newton matrix.
 DENSE_LIMIT = 256
@@ -116,7 +116,7 @@ DENSE_LIMIT = 256
 
 def resolve_iteration(scheme, size: int) -> str:
     """The iteration ``"auto"`` stands for: the simplified Newton with a dense
-    matrix up to :data:`DENSE_LIMIT` unknowns, the matrix-free Newton–Krylov above."""
+    matrix up to `DENSE_LIMIT` unknowns, the matrix-free Newton–Krylov above."""
     if scheme.iteration != "auto":
         return scheme.iteration
     return "simplified" if size <= DENSE_LIMIT else "krylov"
@@ -133,9 +133,9 @@ def newton_solve(scheme, F, y0, args, jacobian=None, inverse=False):
       Hairer–Wanner IV.8; ``inverse=True``: it returns ``M⁻¹``), else ``∂F/∂y``
       at the predictor. Linear convergence at a
       rate ``O(h)``; stops on ``|Δy| ≤ atol + rtol |y|``.
-    - ``"newton"``: :class:`optimistix.Newton` (a fresh dense Jacobian and LU per
+    - ``"newton"``: `optimistix.Newton` (a fresh dense Jacobian and LU per
       iteration; the former default).
-    - ``"krylov"``: matrix-free Newton–Krylov, :class:`optimistix.Newton` whose
+    - ``"krylov"``: matrix-free Newton–Krylov, `optimistix.Newton` whose
       linear systems are solved by ``lineax.GMRES`` on Jacobian-vector products
       (no matrix is formed: for large or operator-valued systems). The Newton
       matrix of a stage system is ``I − O(h)``, so the identity is the (cheap)
@@ -154,7 +154,7 @@ def newton_solve(scheme, F, y0, args, jacobian=None, inverse=False):
     solve with the exact Jacobian, dense or GMRES; the iterations are never
     unrolled): ``"newton"`` and ``"krylov"`` through ``optimistix.ImplicitAdjoint``,
     ``"simplified"`` and ``"picard"`` through the same theorem written as a
-    custom JVP (:func:`implicit_root`)."""
+    custom JVP ([`implicit_root`][sphnn.schemes.collocation.implicit_root])."""
     tol_r = scheme.rtol if scheme.rtol is not None else default_tolerance(y0.dtype)
     tol_a = scheme.atol if scheme.atol is not None else default_tolerance(y0.dtype)
     kind = resolve_iteration(scheme, y0.size)
@@ -211,7 +211,8 @@ def _dense_inverse(M):
 
 
 def _iterate(fn, jac, y0, args, kind, rtol, atol, max_steps, inverse):
-    """The forward loop of :func:`implicit_root` (never differentiated)."""
+    """The forward loop of [`implicit_root`][sphnn.schemes.collocation.implicit_root] (never
+    differentiated)."""
     if kind == "simplified":
         if jac is None:
             Minv = _dense_inverse(jax.jacfwd(lambda y: fn(y, args))(y0))
@@ -250,8 +251,9 @@ def _iterate(fn, jac, y0, args, kind, rtol, atol, max_steps, inverse):
 @eqx.filter_custom_jvp
 def implicit_root(fn, jac, y0, args, *, kind, rtol, atol, max_steps, inverse=False):
     """``(y*, converged)`` with ``fn(y*, args) = 0`` by the iteration ``kind``
-    (``"simplified"`` or ``"picard"``, see :func:`newton_solve`), differentiated by
-    the implicit function theorem (custom JVP; reverse mode transposes it)."""
+    (``"simplified"`` or ``"picard"``, see
+    [`newton_solve`][sphnn.schemes.collocation.newton_solve]), differentiated by the implicit
+    function theorem (custom JVP; reverse mode transposes it)."""
     return _iterate(fn, jac, y0, args, kind, rtol, atol, max_steps, inverse)
 
 
@@ -281,8 +283,8 @@ class AbstractImplicitScheme(AbstractScheme):
     declared non-convergent. ``linear_solver``: the lineax solver of the
     ``"newton"`` systems (dense LU by default; ``lineax.GMRES`` for a
     matrix-free solve; ``"krylov"`` uses GMRES). ``iteration``: one of
-    :data:`ITERATIONS` (see :func:`newton_solve`); ``"auto"`` is the simplified
-    Newton up to :data:`DENSE_LIMIT` unknowns and Newton–Krylov above."""
+    `ITERATIONS` (see [`newton_solve`][sphnn.schemes.collocation.newton_solve]); ``"auto"`` is the
+    simplified Newton up to `DENSE_LIMIT` unknowns and Newton–Krylov above."""
 
     rtol: float | None = None
     atol: float | None = None
@@ -299,24 +301,29 @@ class AbstractImplicitScheme(AbstractScheme):
     implicit: ClassVar[bool] = True
 
 
-class Gauss(AbstractImplicitScheme):
-    """The s-stage Gauss–Legendre collocation method (see the module docstring).
+_GAUSS_PRESERVES = (
+    "quadratic invariants on every path; the discrete energy balance of "
+    "Definition def:dsphs (exact for quadratic H, O(h^{2s+1}) per step otherwise)"
+)
+_MIDPOINT_PRESERVES = (
+    "quadratic invariants on every path; exact discrete energy balance for quadratic H"
+)
 
-    ``Gauss(stages=s)`` for s = 1, 2, 3; :class:`Midpoint`, :class:`Gauss2` and
-    :class:`Gauss3` are the named instances registered in
-    :data:`sphnn.schemes.SCHEMES`.
+
+class AbstractGauss(AbstractImplicitScheme):
+    """The s-stage Gauss–Legendre collocation step (see the module docstring),
+    shared by the final schemes [`Gauss`][sphnn.schemes.collocation.Gauss] (any
+    ``stages``), [`Midpoint`][sphnn.schemes.collocation.Midpoint],
+    [`Gauss1`][sphnn.schemes.collocation.Gauss1], [`Gauss2`][sphnn.schemes.collocation.Gauss2]
+    and [`Gauss3`][sphnn.schemes.collocation.Gauss3]; ``stages`` is each one's field.
     """
 
-    stages: int = eqx.field(default=2, static=True)
+    # ``stages`` (1, 2 or 3) is a static field of each final scheme (an eqx.AbstractVar
+    # would say so, but Equinox refuses abstract markers in string annotations)
     iteration: str = eqx.field(default="auto", static=True)
 
-    name: ClassVar[str] = "gauss"
     strong_order: ClassVar[float] = 0.5
     weak_order: ClassVar[float] = 1.0
-    preserves: ClassVar[str] = (
-        "quadratic invariants on every path; the discrete energy balance of "
-        "Definition def:dsphs (exact for quadratic H, O(h^{2s+1}) per step otherwise)"
-    )
 
     def __check_init__(self):
         super().__check_init__()
@@ -327,7 +334,7 @@ class Gauss(AbstractImplicitScheme):
         """Solve the stage equations of one step: returns the stage states
         ``X (s, n)``, the stage increments ``K = h f(t_i, X_i) + B(X_i)ΔW``, the
         stage ``(u_i, f_i, B(X_i)ΔW)`` and whether the solve converged. Shared by
-        :meth:`step` and every scheme built on the Gauss stages."""
+        `step` and every scheme built on the Gauss stages."""
         c_np, A_np, _ = TABLEAUX[self.stages]
         dtype = x.dtype
         c, A = (jnp.asarray(v, dtype) for v in (c_np, A_np))
@@ -349,7 +356,7 @@ class Gauss(AbstractImplicitScheme):
 
         def residual(zflat, _):
             Z = zflat.reshape(s, n)
-            K, _ = stages(x + Z)
+            K, _ = stages(x[None, :] + Z)  # x (n,) against Z (s, n)
             return (Z - _combine(A, K)).reshape(-1)
 
         def jacobian():
@@ -372,7 +379,7 @@ class Gauss(AbstractImplicitScheme):
         K0, _ = stage(t, x)
         z0 = (c[:, None] * K0[None, :]).reshape(-1)
         z, converged = newton_solve(self, residual, z0, None, jacobian, inverse=True)
-        X = x + z.reshape(s, n)
+        X = x[None, :] + z.reshape(s, n)
         K, stage_values = stages(X)
         return X, K, stage_values, converged
 
@@ -422,43 +429,63 @@ def _stage_balance(system, t, X, u, f, g, dW):
     return out
 
 
-class Midpoint(Gauss):
+@final
+class Gauss(AbstractGauss):
+    """The s-stage Gauss–Legendre collocation method (see the module docstring).
+
+    ``Gauss(stages=s)`` for s = 1, 2, 3; [`Midpoint`][sphnn.schemes.collocation.Midpoint],
+    [`Gauss2`][sphnn.schemes.collocation.Gauss2] and [`Gauss3`][sphnn.schemes.collocation.Gauss3]
+    are the named instances registered in `sphnn.schemes.SCHEMES`.
+    """
+
+    stages: int = eqx.field(default=2, static=True)
+    name: ClassVar[str] = "gauss"
+    preserves: ClassVar[str] = _GAUSS_PRESERVES
+
+
+@final
+class Midpoint(AbstractGauss):
     """Stochastic implicit midpoint rule, the 1-stage Gauss method::
 
         x' = x + h f(t + h/2, m) + B(m) ΔW,   m = (x + x')/2.
 
     Stratonovich; strong order 1 for commutative noise (½ in general), weak
     order 1; conserves quadratic invariants on every path, e.g. ``H = |x|²/2``
-    of :func:`sphnn.systems.stochastic_rotation` under noise ``S(x)∇H`` with
-    ``S`` skew. Newton tolerance: see :class:`AbstractImplicitScheme`.
+    of [`sphnn.systems.stochastic_rotation`][sphnn.systems.stochastic_rotation] under noise
+    ``S(x)∇H`` with ``S`` skew. Newton tolerance: see
+    [`AbstractImplicitScheme`][sphnn.schemes.collocation.AbstractImplicitScheme].
     """
 
     stages: int = eqx.field(default=1, static=True)
     name: ClassVar[str] = "midpoint"
-    strong_order: ClassVar[float] = 0.5
-    weak_order: ClassVar[float] = 1.0
-    preserves: ClassVar[str] = (
-        "quadratic invariants on every path; exact discrete energy balance for quadratic H"
-    )
+    preserves: ClassVar[str] = _MIDPOINT_PRESERVES
 
 
-class Gauss1(Midpoint):
-    """Alias of :class:`Midpoint` under the collocation name ``gauss1``."""
+@final
+class Gauss1(AbstractGauss):
+    """The same scheme as [`Midpoint`][sphnn.schemes.collocation.Midpoint] under the
+    collocation name ``gauss1``."""
 
+    stages: int = eqx.field(default=1, static=True)
     name: ClassVar[str] = "gauss1"
+    preserves: ClassVar[str] = _MIDPOINT_PRESERVES
 
 
-class Gauss2(Gauss):
+@final
+class Gauss2(AbstractGauss):
     """2-stage Gauss–Legendre collocation (deterministic order 4; Stratonovich;
     strong ½ in general, weak 1). Discrete energy balance defect ``O(h⁵)``."""
 
     stages: int = eqx.field(default=2, static=True)
     name: ClassVar[str] = "gauss2"
+    preserves: ClassVar[str] = _GAUSS_PRESERVES
 
 
-class Gauss3(Gauss):
+@final
+class Gauss3(AbstractGauss):
     """3-stage Gauss–Legendre collocation (deterministic order 6; Stratonovich;
     strong ½ in general, weak 1). Discrete energy balance defect ``O(h⁷)``."""
 
     stages: int = eqx.field(default=3, static=True)
     name: ClassVar[str] = "gauss3"
+    preserves: ClassVar[str] = _GAUSS_PRESERVES

@@ -1,7 +1,7 @@
 """Gauss–Legendre collocation on the constrained (DAE) form of an implicit SPHS.
 
-For :class:`sphnn.constrained.ConstrainedPHS`, ``[ẋ; 0] = (J − R) z + G u + Σ ξ``
-with ``z = (∇H(x), λ)`` (arXiv 2509.06674, Definition 3.2), the s-stage Gauss
+For [`sphnn.constrained.ConstrainedPHS`][sphnn.constrained.ConstrainedPHS], ``[ẋ; 0] = (J − R) z + G
+u + Σ ξ`` with ``z = (∇H(x), λ)`` (arXiv 2509.06674, Definition 3.2), the s-stage Gauss
 method collocates both the dynamics and the algebraic equations at the stages
 (the frozen-noise field over one step, as for explicit systems, Definition 3.5,
 eq. (3.15)). With the impulses ``L_i = h λ_i`` and ``w_i = (h∇H(X_i), L_i)``::
@@ -26,10 +26,10 @@ quadratic ``H`` the defect is the tolerance of the stage solve; otherwise
 ``constraint_work`` (``−Σ b_i λ_iᵀ r_i[n:]``, solver tolerance) and
 ``constraint`` (``max_i |r_i[n:]|``); the driver sums them over each saved
 interval. For an index-1 system the x-path equals the same Gauss method on
-the reduced explicit SPHS (:meth:`ConstrainedPHS.reduce`) to solver tolerance.
+the reduced explicit SPHS (`ConstrainedPHS.reduce`) to solver tolerance.
 
 The stage equations (``s(n + k)`` unknowns) are solved by Newton's method from
-the Euler predictor with ``L = 0`` (see :mod:`sphnn.schemes.collocation` for
+the Euler predictor with ``L = 0`` (see [`sphnn.schemes.collocation`][sphnn.schemes.collocation] for
 the tolerances).
 """
 
@@ -147,9 +147,9 @@ _FOR = {"midpoint": ConstrainedMidpoint, "gauss1": ConstrainedMidpoint,
 
 def constrained_scheme(scheme: str | AbstractScheme) -> AbstractConstrainedGauss:
     """The constrained counterpart of a collocation scheme (``"midpoint"`` →
-    :class:`ConstrainedMidpoint`, ``"gauss2"``, ``"gauss3"``), keeping its Newton
-    settings; a constrained scheme is returned as is. Explicit schemes have no
-    counterpart (a DAE has no explicit drift) and raise ``ValueError``."""
+    [`ConstrainedMidpoint`][sphnn.schemes.constrained.ConstrainedMidpoint], ``"gauss2"``,
+    ``"gauss3"``), keeping its Newton settings; a constrained scheme is returned as is. Explicit
+    schemes have no counterpart (a DAE has no explicit drift) and raise ``ValueError``."""
     if isinstance(scheme, AbstractConstrainedGauss):
         return scheme
     name = scheme if isinstance(scheme, str) else scheme.name

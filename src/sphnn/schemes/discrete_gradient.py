@@ -29,8 +29,10 @@ For ``|Δ|`` below ``√ε_mach (1 + |x|)`` the correction term is dropped (it i
 ``O(|Δ|²)`` there, and its quotient would be dominated by round-off). The
 implicit equation for ``Δ`` is solved from the Euler predictor by the scheme's
 ``iteration`` (default: the simplified Newton with the midpoint matrix
-``I − ½ ∂k/∂x(x)``, see :func:`sphnn.schemes.collocation.newton_solve`), with the
-tolerances of :class:`sphnn.schemes.collocation.AbstractImplicitScheme`.
+``I − ½ ∂k/∂x(x)``, see
+[`sphnn.schemes.collocation.newton_solve`][sphnn.schemes.collocation.newton_solve]), with the
+tolerances of
+[`sphnn.schemes.collocation.AbstractImplicitScheme`][sphnn.schemes.collocation.AbstractImplicitScheme].
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 They are written here, not taken from Diffrax, although Diffrax's fastest
 setting (one batched solve, ``UnsafeBrownianPath``) runs within 4 % of our
 loop (``docs/benchmarks.md``; vmapped Diffrax is 1.4× slower, with a
-``VirtualBrownianTree`` 4–10×): the one driver loop (:func:`sphnn.solve`)
+``VirtualBrownianTree`` 4–10×): the one driver loop ([`sphnn.solve`][sphnn.solve.solve])
 also returns the increments it drew (the energy ledger's martingale term),
 the implicit schemes' exact energy balance, and the first non-finite or
 non-converged step per path, none of which Diffrax reports; and the port
@@ -98,7 +98,7 @@ class RK4(AbstractScheme):
         k₄ = b(t + h, x + h k₃),   x' = x + h (k₁ + 2k₂ + 2k₃ + k₄)/6
 
     with ``b`` the (Itô) drift. Deterministic order 4. It is an ODE method: a
-    stochastic system is refused by :func:`sphnn.solve` (use
+    stochastic system is refused by [`sphnn.solve`][sphnn.solve.solve] (use
     ``system.noise_free()`` for the flow of its drift)."""
 
     name: ClassVar[str] = "rk4"

@@ -46,8 +46,8 @@ class PartwiseGauss(AbstractImplicitScheme):
     ``stored[p]``, ``dissipated[p]``, ``port[p]`` and ``noise[p]``.
 
     ``parts``: ``((name, start, stop, part PHS), …)``; build it with
-    :func:`partwise`. The composite must be Stratonovich or have additive
-    noise (the stage field is the Stratonovich drift)."""
+    [`partwise`][sphnn.schemes.partwise.partwise]. The composite must be Stratonovich or have
+    additive noise (the stage field is the Stratonovich drift)."""
 
     parts: tuple = ()
     stages: int = eqx.field(default=1, static=True)
@@ -100,8 +100,9 @@ class PartwiseGauss(AbstractImplicitScheme):
 
 
 def partwise(composite, systems, stages: int = 1, **newton) -> PartwiseGauss:
-    """A :class:`PartwiseGauss` scheme for ``composite = interconnect(systems, …)``
-    (``systems`` the same ``{name: PHS}``; replicated groups are not split)."""
+    """A [`PartwiseGauss`][sphnn.schemes.partwise.PartwiseGauss] scheme for ``composite =
+    interconnect(systems, …)`` (``systems`` the same ``{name: PHS}``; replicated groups are not
+    split)."""
     slices = dict(composite.parts)
     names, sl, parts = [], [], []
     for name, part in dict(systems).items():

@@ -1,6 +1,6 @@
-"""Reference systems, each a function returning a :class:`sphnn.PHS`.
+"""Reference systems, each a function returning a [`sphnn.PHS`][sphnn.PHS].
 
-``get(name, **params)`` builds one by name; :data:`REGISTRY` is what the CLI's
+``get(name, **params)`` builds one by name; `REGISTRY` is what the CLI's
 ``sphnn systems`` lists.
 """
 
@@ -16,6 +16,7 @@ from .agents_ring import agents_ring, agents_ring_initial
 from .ball_and_beam import ball_and_beam, ball_and_beam_initial
 from .cartesian_pendulum import cartesian_pendulum, cartesian_pendulum_initial
 from .circuits import Circuit, rc_ladder, series_rlc, series_rlc_explicit
+from .components import mass, spring
 from .duffing import duffing
 from .mass_spring import mass_spring
 from .pendulum import pendulum
@@ -113,3 +114,4 @@ __all__ = [
 ]
 __all__ += ["Circuit", "cartesian_pendulum", "cartesian_pendulum_initial", "rc_ladder",
             "series_rlc", "series_rlc_explicit"]
+__all__ += ["mass", "spring"]  # components for interconnections (not in REGISTRY)

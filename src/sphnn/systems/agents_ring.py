@@ -56,7 +56,9 @@ def agents_ring(N: int = 10, alpha: float = 1.0, beta: float = 0.5, sigma: float
     a2 = alpha**2
 
     def damping(p):
-        return beta * ring_difference_T(ring_difference(p))
+        # β DᵀD p = β(2p_n − p_{n+1} − p_{n−1}) from p's shifts directly: the nested
+        # Dᵀ(D p) pads a padded expression, which XLA:CPU fuses at ~2× the cost.
+        return beta * (2 * p - _next(p) - _prev(p))
 
     return SeparablePHS(
         lambda Q: 0.5 * a2 * jnp.sum(Q**2), lambda p: 0.5 * jnp.sum(p**2),

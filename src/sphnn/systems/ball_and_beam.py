@@ -24,7 +24,7 @@ def ball_and_beam(M: float = 0.05, R: float = 0.01, J: float = 0.02, J_b: float 
     i.e. ``(M + J_b/R²) r̈ = M r θ̇² − M g sin θ`` and
     ``(J + J_b + M r²) θ̈ = −2 M r ṙ θ̇ − M g r cos θ + u`` (Hauser–Sastry–Kokotović,
     eqs. (1)–(2)), plus the noise. ``structure_noise`` ``ε_S`` adds the structure
-    driver ``Z = t + ε_S W`` of paper eq. ``lcsphs``. The target is the upright
+    driver ``Z = t + ε_S W`` of paper eq. (9). The target is the upright
     rest state ``x = 0``; the ball stays on the beam while ``|r| ≤ beam_length/2``.
     """
     for name, value in (("M", M), ("R", R), ("J", J), ("g", g), ("beam_length", beam_length)):

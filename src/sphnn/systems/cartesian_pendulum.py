@@ -44,7 +44,8 @@ def cartesian_pendulum(m: float = 1.0, length: float = 1.0, gravity: float = 9.8
     """Planar pendulum in Cartesian coordinates with the length constraint
     ``|q| = length`` enforced by a multiplier (module docstring). ``damping``
     ``c_d`` is a friction force ``−(c_d/m) p``; ``sigma`` an additive random
-    force on the bob. Initial states: :func:`cartesian_pendulum_initial`."""
+    force on the bob. Initial states:
+    [`cartesian_pendulum_initial`][sphnn.systems.cartesian_pendulum.cartesian_pendulum_initial]."""
     if m <= 0 or length <= 0 or damping < 0 or sigma < 0:
         raise ValueError(f"cartesian_pendulum needs m > 0, length > 0, damping ≥ 0, sigma ≥ 0; "
                          f"got m={m}, length={length}, damping={damping}, sigma={sigma}")

@@ -60,7 +60,7 @@ class _Element:
 
 
 class Circuit:
-    """A netlist builder: add elements between named nodes, then :meth:`build`.
+    """A netlist builder: add elements between named nodes, then `build`.
 
     ``Circuit().voltage_source("V", "1", "0").resistor("R", "1", "2", 1.0)
     .inductor("L", "2", "3", 1.0).capacitor("C", "3", "0", 1.0).build()``
@@ -222,7 +222,8 @@ def series_rlc(R: float = 1.0, L: float = 1.0, C: float = 1.0, temperature: floa
     """The series RLC circuit as a netlist (a voltage source ``u`` in series with
     ``R``, ``L`` and ``C``), constrained form: 2 states ``(q, φ_L)``,
     5 multipliers ``(i_C, φ₁, φ₂, φ₃, i_V)``; index 1. Its reduction is
-    :func:`series_rlc_explicit`: ``q̇ = φ/L``, ``φ̇ = −q/C − Rφ/L + u``."""
+    [`series_rlc_explicit`][sphnn.systems.circuits.series_rlc_explicit]: ``q̇ = φ/L``, ``φ̇ = −q/C −
+    Rφ/L + u``."""
     circuit = (Circuit().voltage_source("V", "1", "0")
                .resistor("R", "1", "2", R, temperature=temperature)
                .capacitor("C", "3", "0", C).inductor("L", "2", "3", L))
@@ -253,7 +254,7 @@ def rc_ladder(N: int = 10, R: float = 1.0, C: float = 1.0, temperature: float = 
     noise). States: the charges; stationary mean energy ``k_B T / 2`` per
     capacitor (equipartition). (A voltage source in series with the first
     resistor would feed its current ``(u − v₁)/R`` through to its output: no
-    explicit reduction then, see :meth:`ConstrainedPHS.reduce`.)"""
+    explicit reduction then, see `ConstrainedPHS.reduce`.)"""
     if int(N) < 1:
         raise ValueError(f"rc_ladder needs N ≥ 1 capacitors, got {N}")
     c = Circuit()

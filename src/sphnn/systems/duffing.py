@@ -5,8 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ..structure import PHS, canonical_J
-from .forcing import forcing_control
-from .mass_spring import _text
+from .forcing import forcing_control, forcing_text
 
 
 def duffing(alpha: float = -1.0, beta: float = 1.0, delta: float = 0.3, gamma: float = 0.2,
@@ -34,5 +33,5 @@ def duffing(alpha: float = -1.0, beta: float = 1.0, delta: float = 0.3, gamma: f
         G=jnp.array([[0.0], [1.0]]), noise=noise, convention=convention,
         control=forcing_control(forcing), name="duffing",
         params=dict(alpha=alpha, beta=beta, delta=delta, gamma=gamma, omega=omega, sigma=sigma,
-                    forcing=_text(forcing), chaotic=chaotic, convention=convention),
+                    forcing=forcing_text(forcing), chaotic=chaotic, convention=convention),
     )

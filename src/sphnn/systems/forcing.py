@@ -137,3 +137,9 @@ def forcing_control(forcing, m: int = 1) -> Callable | None:
         return None
     f = parse_forcing(forcing) if isinstance(forcing, str) else forcing
     return lambda t, x: jnp.broadcast_to(jnp.asarray(f(t), dtype=jnp.result_type(x)), (m,))
+
+
+def forcing_text(forcing) -> str | None:
+    """The forcing as recorded in a system's ``params``: the expression string
+    as given (``None`` without one), else its ``repr``."""
+    return forcing if forcing is None or isinstance(forcing, str) else repr(forcing)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ..structure import PHS, canonical_J
-from .forcing import forcing_control
+from .forcing import forcing_control, forcing_text
 
 
 def mass_spring(m: float = 1.0, k: float = 1.0, c: float = 0.0, sigma: float = 0.0,
@@ -27,9 +27,6 @@ def mass_spring(m: float = 1.0, k: float = 1.0, c: float = 0.0, sigma: float = 0
         H, canonical_J(1), R=jnp.diag(jnp.array([0.0, float(c)])), G=jnp.array([[0.0], [1.0]]),
         noise=noise, convention=convention, control=forcing_control(forcing),
         name="mass_spring",
-        params=dict(m=m, k=k, c=c, sigma=sigma, forcing=_text(forcing), convention=convention),
+        params=dict(m=m, k=k, c=c, sigma=sigma, forcing=forcing_text(forcing),
+                    convention=convention),
     )
-
-
-def _text(forcing):
-    return forcing if forcing is None or isinstance(forcing, str) else repr(forcing)

@@ -5,8 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ..structure import PHS, canonical_J
-from .forcing import forcing_control
-from .mass_spring import _text
+from .forcing import forcing_control, forcing_text
 
 
 def pendulum(m: float = 1.0, length: float = 1.0, g: float = 1.0, c: float = 0.0,
@@ -31,6 +30,6 @@ def pendulum(m: float = 1.0, length: float = 1.0, g: float = 1.0, c: float = 0.0
     return PHS(
         H, canonical_J(1), R=jnp.diag(jnp.array([0.0, float(c)])), G=jnp.array([[0.0], [1.0]]),
         noise=noise, convention=convention, control=forcing_control(forcing), name="pendulum",
-        params=dict(m=m, length=length, g=g, c=c, sigma=sigma, forcing=_text(forcing),
+        params=dict(m=m, length=length, g=g, c=c, sigma=sigma, forcing=forcing_text(forcing),
                     convention=convention),
     )

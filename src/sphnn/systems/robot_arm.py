@@ -55,7 +55,7 @@ def robot_arm(dof: int = 3, masses=1.0, lengths=1.0, damping=0.0, gravity: float
         H = ½ pᵀ M(q)⁻¹ p + V(q),   V = g Σ m_i c_{i,y}(q) + ½ Σ k_i q_i²
         J canonical,   R = [[0, 0], [0, D]],   G = [0; I] (joint torques),   Σ = [0; σ I]
 
-    ``M(q)`` is given by :func:`arm_geometry`.
+    ``M(q)`` is given by [`arm_geometry`][sphnn.systems.robot_arm.arm_geometry].
     """
     if dof < 1:
         raise ValueError(f"robot_arm: dof must be ≥ 1, got {dof}")

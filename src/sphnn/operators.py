@@ -1,0 +1,66 @@
+"""Array-or-operator helpers: a structure field (``J``, ``R``, ``G``, ``Σ``) is a
+dense array, a ``lineax`` linear operator, or a function of the state returning
+either. These helpers apply, materialise and evaluate such fields; this module
+is a leaf (it imports nothing of sphnn), so the system classes and the
+stochastic calculus can both use it.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import lineax as lx
+from jaxtyping import Array
+
+__all__ = ["as_dense", "evaluate", "is_constant", "matvec", "operator_shape", "rmatvec",
+           "to_field"]
+
+
+def matvec(M, v):
+    """``M v`` for a dense matrix or a lineax operator (never materialised)."""
+    if isinstance(M, lx.AbstractLinearOperator):
+        return M.mv(v)
+    return M @ v
+
+
+def rmatvec(M, v):
+    """``Mᵀ v`` for a dense matrix or a lineax operator."""
+    if isinstance(M, lx.AbstractLinearOperator):
+        return M.transpose().mv(v)
+    return M.T @ v
+
+
+def as_dense(M) -> Array:
+    """Materialise a dense matrix or a lineax operator."""
+    if isinstance(M, lx.AbstractLinearOperator):
+        return M.as_matrix()
+    return jnp.asarray(M)
+
+
+def operator_shape(M) -> tuple[int, ...]:
+    """``(rows, columns)`` of a dense matrix or a lineax operator (a vector: ``(rows,)``)."""
+    if isinstance(M, lx.AbstractLinearOperator):
+        return (M.out_size(), M.in_size())
+    return tuple(jnp.shape(M))  # type: ignore[return-value]
+
+
+def is_constant(M) -> bool:
+    """Whether a structure field is independent of the state (``None``, an array
+    or a lineax operator, not a function of ``x``)."""
+    return M is None or not callable(M) or isinstance(M, lx.AbstractLinearOperator)
+
+
+def evaluate(M, x):
+    """Evaluate a structure field at ``x``: arrays/operators are constant."""
+    if M is None:
+        return None
+    if is_constant(M):
+        return M
+    return M(x)
+
+
+def to_field(M):
+    """A structure field as stored: ``None``, an operator or a function kept as
+    given, anything else as a float array."""
+    if M is None or isinstance(M, lx.AbstractLinearOperator) or callable(M):
+        return M
+    return jnp.asarray(M, dtype=float)
