@@ -284,6 +284,14 @@ def write_doc(r: dict) -> None:
                   "(no GPU lent to this task)."]
     if "fanout" in r:
         lines += [f"- Fan-out of 4 seeds: `{json.dumps(r['fanout'])}`"]
+    if "fanout_reproduce_all_quick" in r:
+        f = r["fanout_reproduce_all_quick"]
+        lines += [f"- `sphnn reproduce all --quick`: serial {f['serial_wall_s']:.0f} s, `--ray` "
+                  f"{f['ray_wall_s']:.0f} s ({f['ratio']:.2f}× faster); metrics: "
+                  f"{f['identical_metrics']}."]
+    if "speedup" in r and "measured" in r["speedup"]:
+        lines += [f"- The 1 → 2 device figure: {r['speedup']['measured']}; the other "
+                  f"parts were measured at load {r.get('load', float('nan')):.0f}."]
     write_section("## Scale-out (`bench_scale.py`)", "\n".join(lines) + "\n")
 
 
