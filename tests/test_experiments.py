@@ -69,7 +69,7 @@ def test_reproduce_rejects_unknown_experiment(tmp_path):
     assert "unknown experiment 'nope'" in result.output
 
 
-@pytest.mark.slow  # CI runs reproduce end to end in test_reproduce_writes_every_file_and_refuses_to_overwrite
+@pytest.mark.slow  # CI runs reproduce end to end in test_reproduce_writes_every_file_and_refuses…
 @pytest.mark.parametrize("name", ["mass-spring"])
 def test_reproduce_learning_experiment_with_a_tiny_override(tmp_path, name):
     out = tmp_path / "runs"
