@@ -36,6 +36,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ..schemes.explicit import rk4_step
+
 JACOBIANS = ("start", "stages")
 
 
@@ -68,16 +70,8 @@ def _one(model, t, x, h, u, substeps: int, jacobian: str, frozen: bool = False):
         Q = noise_cov(t, x)
         for j in range(substeps):
             s = t + j * k
-            k1 = f(s, m)
-            k2 = f(s + k / 2, m + k / 2 * k1)
-            k3 = f(s + k / 2, m + k / 2 * k2)
-            k4 = f(s + k, m + k * k3)
-            m = m + k / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            l1 = lyap(A, P, Q)
-            l2 = lyap(A, P + k / 2 * l1, Q)
-            l3 = lyap(A, P + k / 2 * l2, Q)
-            l4 = lyap(A, P + k * l3, Q)
-            P = P + k / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
+            m = rk4_step(f, s, k, m)
+            P = rk4_step(lambda _, Pj: lyap(A, Pj, Q), s, k, P)
         return m, P
 
     def field(s, m, P):
@@ -85,13 +79,7 @@ def _one(model, t, x, h, u, substeps: int, jacobian: str, frozen: bool = False):
         return dm, lyap(A, P, noise_cov(s, m))
 
     for j in range(substeps):
-        s = t + j * k
-        a1, b1 = field(s, m, P)
-        a2, b2 = field(s + k / 2, m + k / 2 * a1, P + k / 2 * b1)
-        a3, b3 = field(s + k / 2, m + k / 2 * a2, P + k / 2 * b2)
-        a4, b4 = field(s + k, m + k * a3, P + k * b3)
-        m = m + k / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
-        P = P + k / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
+        m, P = rk4_step(lambda s, y: field(s, *y), t + j * k, k, (m, P))
     return m, 0.5 * (P + P.T)
 
 

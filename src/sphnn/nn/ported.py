@@ -42,6 +42,7 @@ import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ..interconnect import damper, gyrator, interconnect, replicate, spring
+from ..schemes.explicit import rk4_step
 from ..structure import PHS
 from .losses import Loss
 from .models import PHNN, LearnedModel, StochasticPHNN
@@ -384,12 +385,7 @@ def transition_loss(lam: float = 1.0, *, substeps: int = 1) -> Loss:
             f = (lambda s, z: model.drift(s, z, u)) if inputs else model.drift
             k = h / substeps
             for j in range(substeps):
-                s = t + j * k
-                k1 = f(s, x)
-                k2 = f(s + k / 2, x + k / 2 * k1)
-                k3 = f(s + k / 2, x + k / 2 * k2)
-                k4 = f(s + k, x + k * k3)
-                x = x + k / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                x = rk4_step(f, t + j * k, k, x)
             return x
 
         u = batch.u if inputs else jnp.zeros((batch.x.shape[0], 0))

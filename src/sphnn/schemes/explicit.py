@@ -108,9 +108,17 @@ class RK4(AbstractScheme):
     deterministic_only: ClassVar[bool] = True
 
     def step(self, system, t, h, x, dW, control):
-        b = lambda s, z: system.drift(s, z, control)
-        k1 = b(t, x)
-        k2 = b(t + h / 2, x + h / 2 * k1)
-        k3 = b(t + h / 2, x + h / 2 * k2)
-        k4 = b(t + h, x + h * k3)
-        return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), {}
+        return rk4_step(lambda s, z: system.drift(s, z, control), t, h, x), {}
+
+
+def rk4_step(b, t, h, y):
+    """One classical Runge–Kutta step of ``ẏ = b(t, y)`` (the tableau of
+    [`RK4`][sphnn.schemes.explicit.RK4]); ``y`` may be a pytree (e.g. a mean and a
+    covariance integrated together)."""
+    axpy = lambda a, u, v: jax.tree.map(lambda ui, vi: ui + a * vi, u, v)
+    k1 = b(t, y)
+    k2 = b(t + h / 2, axpy(h / 2, y, k1))
+    k3 = b(t + h / 2, axpy(h / 2, y, k2))
+    k4 = b(t + h, axpy(h, y, k3))
+    return jax.tree.map(lambda yi, a, c, d, e: yi + h / 6 * (a + 2 * c + 2 * d + e),
+                        y, k1, k2, k3, k4)
