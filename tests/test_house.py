@@ -112,9 +112,11 @@ def test_examples_run(page):
 def test_static_types_of_src():
     run = subprocess.run([_bin("basedpyright")], cwd=ROOT, capture_output=True, text=True,
                          timeout=900)
-    tail = run.stdout[-6000:] + run.stderr[-2000:]
-    assert run.returncode == 0, tail
-    assert re.search(r"\b0 errors\b", run.stdout), tail
+    # The errors first: the warnings (hundreds) would push them out of a truncated log.
+    errors = [line for line in run.stdout.splitlines() if " - error:" in line]
+    report = "\n".join(errors) + "\n" + run.stdout[-2000:] + run.stderr[-2000:]
+    assert run.returncode == 0, report
+    assert re.search(r"\b0 errors\b", run.stdout), report
 
 
 def test_version_is_the_distributions():

@@ -38,7 +38,7 @@ def map_jobs(fn: Callable, items: Iterable, *, backend: str = "auto",
     if not use_ray:
         return [fn(item) for item in items]
     import jax
-    import ray
+    import ray  # pyright: ignore[reportMissingImports]  (an optional extra)
 
     if x64 is None:
         x64 = bool(jax.config.jax_enable_x64)
