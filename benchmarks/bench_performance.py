@@ -166,6 +166,41 @@ def bench_ring_midpoint(args) -> dict:
     return {"config": dict(N=N, paths=P, steps=n, dt=dt, rounds=args.mid_rounds), "rows": rows}
 
 
+# ---------------------------------------------------------- shared Jacobian
+def bench_shared_jacobian(args) -> dict:
+    """Simplified Newton with one matrix per path against one matrix for all paths
+    (``shared_jacobian=True``) on a linear system with additive noise, where the
+    Newton matrix is the same for every path: ``agents_ring(N)`` (quadratic H,
+    constant J, R, G, Σ), Heun as the explicit reference of the same run."""
+    N, P, n, dt = args.sj_N, args.sj_paths, args.sj_steps, 0.01
+    s = agents_ring(N)
+    x0 = agents_ring_initial(N)[None] + 0.1 * jax.random.normal(jax.random.key(4), (P, 2 * N))
+    key = jax.random.key(5)
+    schemes = {"heun": "heun",
+               "midpoint": Midpoint(), "midpoint (shared)": Midpoint(shared_jacobian=True),
+               "gauss2": Gauss2(), "gauss2 (shared)": Gauss2(shared_jacobian=True),
+               "discrete_gradient": DiscreteGradient(),
+               "discrete_gradient (shared)": DiscreteGradient(shared_jacobian=True)}
+    fns = {k: (lambda sc=sc: sphnn.solve(s, x0, n * dt, dt, key=key, scheme=sc,
+                                         save_every=n, keep_increments=False).x)
+           for k, sc in schemes.items()}
+    finals = {k: np.asarray(f()) for k, f in fns.items()}
+    times = timed(fns, args.rounds)
+    rows = {k: dict(v) for k, v in times.items()}
+    for k, r in rows.items():
+        for m in ("wall_s", "cpu_s"):
+            r[f"vs_heun_{m[:-2]}"] = times[k][m] / times["heun"][m]
+        if "(shared)" in k:
+            base = k.replace(" (shared)", "")
+            r["max_dx_vs_per_path"] = float(np.max(np.abs(finals[k] - finals[base])))
+            r["speedup_cpu"] = times[base]["cpu_s"] / times[k]["cpu_s"]
+            r["speedup_wall"] = times[base]["wall_s"] / times[k]["wall_s"]
+        print(f"shared jacobian: {k:>27} cpu {r['cpu_s']:.3f} s  ×Heun {r['vs_heun_cpu']:.1f}",
+              flush=True)
+    return {"config": dict(N=N, n=2 * N, paths=P, steps=n, dt=dt, rounds=args.rounds),
+            "rows": rows}
+
+
 # ----------------------------------------------------------------- adaptive
 def _reach(pts, target):
     """Time to an error ≤ target along (error, time) points (log-log interpolation)."""
@@ -227,6 +262,12 @@ def bench_adaptive(args) -> dict:
 
 
 # ------------------------------------------------------------------ markdown
+def _load(part: dict) -> str:
+    """The load average of the run that measured ``part`` (older results lack it)."""
+    ld = part.get("load")
+    return f" Load average {ld['start']:.1f} → {ld['end']:.1f} during this part." if ld else ""
+
+
 def markdown(res: dict) -> str:
     m = res["meta"]
     lines = [SECTION, "",
@@ -240,7 +281,7 @@ def markdown(res: dict) -> str:
         c, rows = sc["config"], sc["rows"]
         heun = rows["heun"]
         lines += [f"**Implicit schemes, Duffing** ({c['paths']} paths, t ∈ [0, {c['T']:g}], "
-                  f"h = {c['h']:g}, best of {c['rounds']} rounds)", "",
+                  f"h = {c['h']:g}, best of {c['rounds']} rounds)." + _load(sc), "",
                   "| scheme (stage solver) | wall (ms) | CPU (ms) | × Heun, wall | × Heun, CPU "
                   "| balance residual |", "|---|---:|---:|---:|---:|---:|"]
         for k, r in rows.items():
@@ -284,7 +325,8 @@ def markdown(res: dict) -> str:
         c, rows = rm["config"], rm["rows"]
         lines += [f"**Implicit midpoint on a network**: noise-free undamped `agents_ring"
                   f"({c['N']})` (n = {2 * c['N']}), {c['paths']} paths × {c['steps']} steps, "
-                  f"dt = {c['dt']:g}, best of {c['rounds']} rounds; |ΔH| over 10 saved steps.", "",
+                  f"dt = {c['dt']:g}, best of {c['rounds']} rounds; |ΔH| over 10 saved steps."
+                  + _load(rm), "",
                   "| scheme | wall (s) | CPU (s) | × EM, wall | × EM, CPU | max |ΔH| per step "
                   "| H |", "|---|---:|---:|---:|---:|---:|---:|"]
         for k, r in rows.items():
@@ -296,8 +338,34 @@ def markdown(res: dict) -> str:
                              f"{r['max_dH_per_step']:.1e} | {r['H_scale']:.3g} |")
         lines += ["", f"A dense Newton matrix of this system would hold {(2 * c['N']) ** 2:.1e} "
                   "numbers per path; Picard needs none (it stops on the contraction bound "
-                  "q/(1 − q)|Δ| ≤ tol and reports a step whose iteration does not "
-                  "contract), Newton–Krylov uses Jacobian-vector products only.", ""]
+                  "q/(1 − q)|Δ| ≤ tol, tolerance 1e-12, and reports a step whose iteration "
+                  "does not contract), Newton–Krylov uses Jacobian-vector products only. On "
+                  "this separable system Picard sweeps the halves Gauss–Seidel fashion from "
+                  "Z = 0 (contraction ≈ (h‖∂f‖/2)², ~1e-4 here): three sweeps and the final "
+                  "stage evaluation, four residuals a step, with the convergence test (a "
+                  "pass over the state) on the last two sweeps only; all paths iterate in "
+                  "one loop (no per-path selects); the balance terms are summed in one pass "
+                  "over the momenta. Euler–Maruyama computes one residual and no balance.", ""]
+    sj = res.get("shared_jacobian")
+    if sj:
+        c, rows = sj["config"], sj["rows"]
+        lines += [f"**One Newton matrix for all paths** (`shared_jacobian=True`): `agents_ring"
+                  f"({c['N']})` (n = {c['n']}, linear drift, additive noise σ = 0.1, damped), "
+                  f"{c['paths']} paths × {c['steps']} steps, dt = {c['dt']:g}, best of "
+                  f"{c['rounds']} rounds." + _load(sj), "",
+                  "| scheme | wall (s) | CPU (s) | × Heun, CPU | speed-up of sharing, CPU "
+                  "| wall | max Δx vs per-path |", "|---|---:|---:|---:|---:|---:|---:|"]
+        for k, r in rows.items():
+            tail = (f"| {r['speedup_cpu']:.1f} | {r['speedup_wall']:.1f} | "
+                    f"{r['max_dx_vs_per_path']:.1e} |" if "speedup_cpu" in r else "| – | – | – |")
+            lines.append(f"| {k} | {r['wall_s']:.3f} | {r['cpu_s']:.3f} | "
+                         f"{r['vs_heun_cpu']:.1f} " + tail)
+        lines += ["", "Per path, the simplified Newton builds ∂k/∂x by n Jacobian-vector "
+                  "products and inverts its n × n (Gauss-2: one n × n through the commuting "
+                  "blocks) matrix every step; shared, that happens once per step and every "
+                  "iteration is one (paths × n) · (n × n) product. For a linear drift with "
+                  "additive noise the matrix is the same for every path, so the iterates are "
+                  "the same to the tolerance (last column).", ""]
     ad = res.get("adaptive")
     if ad:
         c, rows = ad["config"], ad["rows"]
@@ -338,7 +406,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--replot", action="store_true")
-    ap.add_argument("--only", nargs="*", default=["schemes", "ring", "ring_midpoint", "adaptive"])
+    ap.add_argument("--only", nargs="*", default=["schemes", "ring", "ring_midpoint",
+                                                   "shared_jacobian", "adaptive"])
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--paths", type=int, default=256)
     ap.add_argument("--T", type=float, default=10.0)
@@ -351,6 +420,9 @@ def main():
     ap.add_argument("--mid-steps", type=int, default=1000)
     ap.add_argument("--mid-rounds", type=int, default=2)
     ap.add_argument("--skip-krylov", action="store_true")
+    ap.add_argument("--sj-N", type=int, default=32)
+    ap.add_argument("--sj-paths", type=int, default=256)
+    ap.add_argument("--sj-steps", type=int, default=500)
     ap.add_argument("--vdp-mu", type=float, default=5.0)
     ap.add_argument("--ad-paths", type=int, default=16)
     ap.add_argument("--ad-T", type=float, default=20.0)
@@ -368,13 +440,16 @@ def main():
         args.ring_sizes, args.ring_steps, args.ring_paths = [100, 1000], 20, 8
         args.mid_N, args.mid_steps, args.mid_paths, args.mid_rounds = 1000, 10, 4, 1
         args.ad_paths, args.ad_T, args.ad_hs, args.ad_tols = 2, 4.0, [0.05, 0.0125], [1e-3, 1e-5]
+        args.sj_N, args.sj_paths, args.sj_steps = 8, 16, 20
     res = json.loads(out.read_text()) if out.exists() and not args.quick else {}
     meta = dict(cores=os.cpu_count(), cpu=cpu_name(), load_start=os.getloadavg()[0],
                 jax=jax.__version__, quick=args.quick)
     parts = {"schemes": bench_schemes, "ring": bench_ring, "ring_midpoint": bench_ring_midpoint,
-             "adaptive": bench_adaptive}
+             "shared_jacobian": bench_shared_jacobian, "adaptive": bench_adaptive}
     for name in args.only:
+        load0 = os.getloadavg()[0]
         res[name] = parts[name](args)
+        res[name]["load"] = dict(start=load0, end=os.getloadavg()[0])
     meta["load_end"] = os.getloadavg()[0]
     res["meta"] = meta
     if args.quick:

@@ -20,14 +20,18 @@ error. Seeds 0, 1, 2 (data, model initialisation and layer noise).
     .venv/bin/python benchmarks/bench_se_snn.py     # 18 fits; ≈ 1 h on 2 busy cores
     .venv/bin/python benchmarks/bench_se_snn.py --seeds 2 --tag s2   # a part, in parallel
     .venv/bin/python benchmarks/bench_se_snn.py --merge benchmarks/results/se_snn*.json
+    .venv/bin/python benchmarks/bench_se_snn.py --render   # docs section from the JSON only
 
-Writes benchmarks/results/se_snn.json.
+Writes benchmarks/results/se_snn.json and its section of docs/benchmarks.md
+(every number read from the JSON).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 import time
 from pathlib import Path
 
@@ -42,6 +46,11 @@ from sphnn.nn.stochastic_layers import with_layer_noise  # noqa: E402
 from sphnn.systems import duffing  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from benchmark_doc import cpu_name, write_section  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results" / "se_snn.json"
+SECTION = "## SE-SNN stochastic layers: scarce and noisy data"
 SEEDS = (0, 1, 2)
 DT = 0.05
 STEPS = 1500
@@ -83,21 +92,62 @@ def table(rows) -> str:
     return "\n".join(out)
 
 
+def render(res: dict) -> str:
+    """The docs/benchmarks.md section, every number from ``res`` (the results JSON)."""
+    rows, settings = res["rows"], res["settings"]
+    wins = []
+    for cond in ("plenty", "scarce", "noisy"):
+        pairs = [(r, q) for r in rows for q in rows if r["data"] == q["data"] == cond
+                 and r["seed"] == q["seed"] and r["layers"] == "SE-SNN"
+                 and q["layers"] == "deterministic"]
+        if pairs:
+            better = sum(r["drift_error"] < q["drift_error"] for r, q in pairs)
+            wins.append(f"{better} of {len(pairs)} seeds on the {cond} data")
+    secs = {layers: [r["seconds"] for r in rows if r["layers"] == layers]
+            for layers in ("deterministic", "SE-SNN")}
+    env = settings.get("environment")
+    where = (f"{env['cpu']}, {env['cores']} cores, load {env['load']:.1f}" if env else
+             "the CPU and load of this run are not in its results file")
+    lines = [SECTION, "",
+             "Does a StochasticPHNN with SE-SNN stochastic layers (arXiv:2509.06674, "
+             "Appendix A) learn the stochastic Duffing oscillator (double well, δ = 0.3, "
+             "σ = 0.1 on p) better from scarce or noisy data than the same model with "
+             f"deterministic layers? Sampled at Δt = {settings['dt']:g}; centred drift–diffusion "
+             f"loss, Adam {settings['steps']} steps; seeds "
+             f"{', '.join(str(s) for s in settings['seeds'])} (`benchmarks/bench_se_snn.py`, "
+             "results in `benchmarks/results/se_snn.json`; its docstring gives the data sets). "
+             "Errors on 16 fresh clean paths: the relative drift error and the relative ΣΣᵀ "
+             "error.", "", table(rows), "",
+             "SE-SNN has the lower drift error on " + ", ".join(wins) + ". "
+             "Mean time per fit: deterministic "
+             f"{np.mean(secs['deterministic']):.0f} s, SE-SNN {np.mean(secs['SE-SNN']):.0f} s "
+             f"({where}). On the noisy data the measurement noise enters the increments, so "
+             "both over-estimate ΣΣᵀ.", ""]
+    return "\n".join(lines)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default=",".join(map(str, SEEDS)))
     ap.add_argument("--tag", default=None, help="results/se_snn_TAG.json (parallel runs)")
     ap.add_argument("--merge", nargs="+", default=None, metavar="JSON",
                     help="merge result files into results/se_snn.json and print the table")
+    ap.add_argument("--render", action="store_true",
+                    help="rewrite the docs section from benchmarks/results/se_snn.json")
     a = ap.parse_args()
-    out = ROOT / "benchmarks" / "results" / "se_snn.json"
+    out = RESULTS
+    if a.render:
+        write_section(SECTION, render(json.loads(RESULTS.read_text())))
+        return
     if a.merge:
         cells = {(r["seed"], r["data"], r["layers"]): r  # one row per cell, later files win
                  for p in a.merge for r in json.loads(Path(p).read_text())["rows"]}
         rows = sorted(cells.values(), key=lambda r: (r["seed"], r["data"], r["layers"]))
-        out.write_text(json.dumps(dict(settings=dict(dt=DT, steps=STEPS, seeds=sorted(
-            {r["seed"] for r in rows})), rows=rows), indent=1))
+        res = dict(settings=dict(dt=DT, steps=STEPS, seeds=sorted({r["seed"] for r in rows})),
+                   rows=rows)
+        out.write_text(json.dumps(res, indent=1))
         print(table(rows))
+        write_section(SECTION, render(res))
         return
     seeds = tuple(int(v) for v in a.seeds.split(","))
     if a.tag:
@@ -121,10 +171,14 @@ def main():
                 print(f"seed {seed} {cond:7s} {row['layers']:13s} drift "
                       f"{100 * row['drift_error']:6.2f} %  noise {100 * row['noise_error']:7.2f} % "
                       f"({row['seconds']:.0f} s)", flush=True)
-                out.write_text(json.dumps(dict(settings=dict(dt=DT, steps=STEPS, seeds=seeds),
+                env = dict(cpu=cpu_name(), cores=os.cpu_count(), load=os.getloadavg()[0])
+                out.write_text(json.dumps(dict(settings=dict(dt=DT, steps=STEPS, seeds=seeds,
+                                                             environment=env),
                                                rows=rows), indent=1))
     print(table(rows))
     print(f"wrote {out}")
+    if out == RESULTS:
+        write_section(SECTION, render(json.loads(out.read_text())))
 
 
 if __name__ == "__main__":

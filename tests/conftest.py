@@ -1,14 +1,12 @@
 """Tests run in float64: orders and conservation are checked to tight tolerances.
 
-Run-time checks: sphnn is imported through jaxtyping's import hook, so every
-annotated function and module of the package checks its shapes and types
-(jaxtyping + beartype) when the checks are on, and implicit rank promotion is
-an error (``jax_numpy_rank_promotion="raise"``). They are on for the test
-modules in ``CHECKED`` (verified under both checks) and off elsewhere until a
-module is verified and added; ``@pytest.mark.unchecked`` turns them off for
-one test (a test of the library's own friendly error for a bad argument, which
-the type check would pre-empt). ``SPHNN_CHECK_ALL=1`` turns them on in every
-module (to verify one before adding it); ``SPHNN_TYPECHECK=0`` skips the hook.
+Run-time checks, in every test module: sphnn is imported through jaxtyping's
+import hook, so every annotated function and module of the package checks its
+shapes and types (jaxtyping + beartype, with PEP 484's numeric tower: an ``int``
+is a valid ``float``, as for the static checker), and implicit rank promotion is
+an error (``jax_numpy_rank_promotion="raise"``). ``@pytest.mark.unchecked``
+turns both off for one test, with a one-line reason where it is used.
+``SPHNN_TYPECHECK=0`` skips the hook (rank promotion still raises).
 """
 
 import os
@@ -18,21 +16,11 @@ import jaxtyping
 import pytest
 
 jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_numpy_rank_promotion", "raise")
 
 if os.environ.get("SPHNN_TYPECHECK", "1") != "0":
-    jaxtyping.install_import_hook("sphnn", "beartype.beartype")
-jaxtyping.config.update("jaxtyping_disable", True)  # on per test below
-
-CHECKED = {
-    "test_calculus",
-    "test_discrete_gradient",
-    "test_explicit_schemes",
-    "test_helpers",
-    "test_house",
-    "test_solve",
-    "test_structure",
-    "test_systems",
-}
+    jaxtyping.install_import_hook(
+        "sphnn", "beartype.beartype(conf=beartype.BeartypeConf(is_pep484_tower=True))")
 
 
 def pytest_configure(config):
@@ -41,15 +29,13 @@ def pytest_configure(config):
 
 
 @pytest.fixture(autouse=True)
-def _runtime_checks(request):
-    module = request.module.__name__.rpartition(".")[2]
-    everywhere = os.environ.get("SPHNN_CHECK_ALL") == "1"  # to verify a module before adding it
-    if (module not in CHECKED and not everywhere) or request.node.get_closest_marker("unchecked"):
+def _unchecked(request):
+    if not request.node.get_closest_marker("unchecked"):
         yield
         return
-    jaxtyping.config.update("jaxtyping_disable", False)
+    jaxtyping.config.update("jaxtyping_disable", True)
     try:
-        with jax.numpy_rank_promotion("raise"):
+        with jax.numpy_rank_promotion("allow"):
             yield
     finally:
-        jaxtyping.config.update("jaxtyping_disable", True)
+        jaxtyping.config.update("jaxtyping_disable", False)

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from sphnn import nn, systems
 from sphnn.cli import app
 from sphnn.experiments import known_settings, reproduce, settings
-from sphnn.experiments.report import _fmt as format_metric
+from sphnn.htmlreport import format_value as format_metric
 from sphnn.nn import parts, registry
 
 runner = CliRunner()
@@ -66,6 +66,12 @@ def test_a_part_of_your_own_is_used_and_not_silently_checkpointed(tmp_path):
         nn.save(tmp_path / "ck", model)
 
 
+@pytest.mark.unchecked  # the library's own message for a value its Literal annotation excludes
+def test_unknown_damping_is_refused_by_name():
+    with pytest.raises(ValueError, match="damping must be 'dissipative', 'free' or None"):
+        nn.PHNN(2, damping="sticky")
+
+
 def test_registry_one_table_of_names_for_the_api_and_the_cli():
     assert registry.MODELS["stochastic-phnn"] is nn.StochasticPHNN
     assert registry.MODELS["StochasticPHNN"] is nn.StochasticPHNN  # checkpoints' spelling
@@ -73,8 +79,6 @@ def test_registry_one_table_of_names_for_the_api_and_the_cli():
     assert registry.loss("dd", lam=2.0, alpha=0.0).name == nn.drift_diffusion_loss(2.0, 0.0).name
     with pytest.raises(ValueError, match="unknown model 'phn'.*'phnn'"):
         registry.MODELS.canonical("phn")
-    with pytest.raises(ValueError, match="damping must be 'dissipative', 'free' or None"):
-        nn.PHNN(2, damping="sticky")
     with pytest.raises(ValueError, match=r"diffusion must be one of \['diagonal', 'full'\]"):
         registry.part("noise", "sparse", 2, init=0.1, key=jax.random.key(0))
     help_text = runner.invoke(app, ["train", "--help"], env={"COLUMNS": "400"}).output

@@ -252,3 +252,77 @@ def test_evaluate_drives_ported_models_with_the_recorded_inputs():
     m = nn.evaluate(_Known(noisy), test, noisy, paths_per_state=300)
     assert m["law"]["n_states"] == 2 and m["law"]["mean_rel_error"] < 0.1, m["law"]
     # (a learned PortedPHNN through train and evaluate: test_cli_train_with_inputs_from_a_csv)
+
+
+def test_mechanical_energy_start_and_corrections():
+    x = jnp.array([0.7, -0.3])
+    start = nn.MechanicalEnergy(1, mass=0.5, stiffness=2.0, correction="none",
+                                key=jax.random.key(20))
+    # no correction: exactly ½p²/m + ½kq² at the starting values
+    assert float(start(x)) == pytest.approx(0.5 * 0.09 / 0.5 + 0.5 * 2.0 * 0.49, rel=1e-5)
+    mlp = nn.MechanicalEnergy(1, stiffness=2.0, key=jax.random.key(21))
+    assert mlp.correction == "mlp" and float(mlp.correction_potential(jnp.ones(1))) != 0.0
+    q = jnp.array([0.7])
+    assert float(mlp.potential(q)) == pytest.approx(
+        0.5 * 2.0 * 0.49 + float(mlp.V_net(q)), rel=1e-12)
+    with pytest.raises(ValueError, match="correction must be one of"):
+        nn.MechanicalEnergy(1, correction="rest", key=jax.random.key(0))
+    with pytest.raises(ValueError, match="stiffness .* must be a positive"):
+        nn.MechanicalEnergy(1, stiffness=-1.0, key=jax.random.key(0))
+    with pytest.raises(ValueError, match="energy_options: unknown key"):
+        nn.PortedPHNN(2, energy="mechanical", energy_options={"mas": 1.0})
+    with pytest.raises(ValueError, match="energy_options .* needs energy='mechanical'"):
+        nn.PortedPHNN(2, energy_options={"mass": 1.0})
+
+
+def test_ported_mechanical_options_survive_a_checkpoint(tmp_path):
+    model = nn.PortedPHNN(2, width=8, energy="mechanical", R_mask=[[0, 0], [0, 1]],
+                          energy_options=dict(mass=0.5, stiffness=0.5, correction="none"),
+                          key=jax.random.key(22))
+    H = model.core.H_net
+    assert H.correction == "none"
+    assert float(H.stiffness()[0, 0]) == pytest.approx(0.5)
+    assert float(1 / H.inverse_mass()[0, 0]) == pytest.approx(0.5, rel=1e-5)
+    nn.save(tmp_path / "ck", model)
+    back = nn.load(tmp_path / "ck")
+    assert back.core.H_net.correction == "none"
+    x, u = jnp.array([0.4, 0.1]), jnp.array([0.2])
+    np.testing.assert_allclose(back.drift(0.0, x, u), model.drift(0.0, x, u), atol=1e-14)
+
+
+def test_compositional_settings_declare_a_step_budget():
+    from sphnn.experiments import known_settings, settings
+
+    quick, full = settings("compositional"), settings("compositional", "full")
+    assert quick.steps_phnn >= 1 and quick.steps_mlp >= 1 and full.steps_mlp > quick.steps_mlp
+    assert (quick.start_mass, quick.start_stiffness) != (1.0, 1.0)  # not the truth
+    s = settings("compositional", overrides={"steps_mlp": 10.0, "correction": "mlp"})
+    assert (s.steps_mlp, s.correction) == (10, "mlp")
+    assert {"steps_phnn", "steps_mlp", "n_traj", "correction"} <= known_settings("compositional")
+    with pytest.raises(ValueError, match="unknown setting"):
+        settings("compositional", overrides={"base_steps": 10})
+
+
+_TINY = dict(n_traj=8, t1=4.0, steps=30, width=4, batch=64, paths=200, T=1.0, mid_N=10,
+             big_N=200, net_traj=2, net_steps=10, steps_phnn=3, steps_mlp=10)
+
+
+@pytest.mark.slow  # two experiment runs in subprocesses (~1 min); the step budget's point
+def test_compositional_metrics_are_reproducible_across_processes(tmp_path):
+    """Two runs in separate processes give the same metrics.json apart from the timing
+    fields: the baselines train for a declared number of steps, not for a time."""
+    import json
+    import subprocess
+    import sys
+
+    code = ("import jax, sys; jax.config.update('jax_enable_x64', True)\n"
+            "from sphnn.experiments import reproduce\n"
+            f"reproduce('compositional', sys.argv[1], overrides={_TINY!r}, log=lambda s: None)\n")
+    runs = []
+    for i in range(2):
+        subprocess.run([sys.executable, "-c", code, str(tmp_path / f"r{i}")], check=True)
+        m = json.loads((tmp_path / f"r{i}" / "compositional" / "metrics.json").read_text())
+        assert m["monolithic_steps"] == {"monolithic pHNN": 3, "monolithic MLP": 10}
+        runs.append({k: v for k, v in m.items()
+                     if k not in ("timings_s", "cpu_time_s", "wall_time_s")})
+    assert runs[0] == runs[1]

@@ -85,6 +85,21 @@ def test_reproduce_learning_experiment_with_a_tiny_override(tmp_path, name):
         assert (out / link).is_file(), link
 
 
+def test_control_settings_are_declared_and_validated():
+    from sphnn import experiments
+
+    quick, full = experiments.settings("control"), experiments.settings("control", "full")
+    assert quick.paths == 1000 and quick.sigmas == (0.0, 0.003, 0.006, 0.01)
+    assert full.paths == 4000 and full.ms_dt == 0.002 and len(full.sigmas) == 5
+    s = experiments.settings("control", "quick", {"sigmas": [0, 0.01], "controllers": ["lqr"]})
+    assert s.sigmas == (0.0, 0.01) and s.controllers == ("lqr",)
+    for bad, says in (({"pahts": 3}, "unknown setting"), ({"paths": 2.5}, "integer"),
+                      ({"controllers": ["pid"]}, "controllers"), ({"sigmas": [-1]}, "≥ 0")):
+        with pytest.raises(ValueError, match=says):
+            experiments.settings("control", "quick", bad)
+    assert "ctx.setting" not in Path(experiments.__file__).with_name("control.py").read_text()
+
+
 def test_demo_fastest_setting(tmp_path):
     out = tmp_path / "demo"
     result = runner.invoke(app, ["demo", "--fast", "--out", str(out)])

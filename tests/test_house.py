@@ -68,9 +68,22 @@ def test_equation_table_covers_every_numbered_equation():
 
 ROLE = re.compile(r":(?:func|class|meth|mod|data|attr|obj|exc|math|ref):`")
 LABEL = re.compile(r"``?(?:eq|def|prop|thm|lem|sec):[\w-]+``?"
+                   # bare, e.g. "Definition def:dsphs" (``tab:`` is matplotlib's, not a label)
+                   r"|\b(?:eq|def|prop|thm|lem|sec|subsec|fig|cor|rem|app):[A-Za-z][\w-]*"
+                   r"|\\(?:label|ref|eqref|autoref|cref)\{"
+                   r"|(?:Definition|Proposition|Theorem|Remark)\s+(?:prop\d+|sec\d+\w*|dsphs|lcsphs"
+                   r"|adcond|eisosd|mio|nonmio|conv)\b"
                    r"|(?:eqs?\.|Definition|Proposition|Theorem)\s+``?[A-Za-z][\w:]*``?"
                    r"|\beqs?\. (?:adcond|passivity_inequality|pathwise_energy|lcsphs|calc|wp|sp)\b"
                    r"|\beqs?\. (?:eq|def|prop):\w+")
+
+
+def test_the_label_pattern_catches_every_form():
+    for label in ("Definition def:dsphs", "eq:phs_drift", "``prop:51``", "Proposition prop41",
+                  r"see \eqref{lcsphs}", r"\label{mat}", "eq. ``mat``", "eqs. adcond"):
+        assert LABEL.search(label), label
+    for text in ("Definition 8", "eq. (49)", 'color="tab:blue"', "Proposition 3", "def f(x):"):
+        assert not LABEL.search(text), text
 
 
 @pytest.mark.parametrize("where", ["src", "docs"])
@@ -145,8 +158,8 @@ def test_no_variable_named_sys():
 
 
 def test_runtime_checks_are_on_here():
-    """This module is in conftest's CHECKED set: a wrong shape reaching an annotated
-    function of sphnn, and an implicit rank promotion, are errors."""
+    """The checks of conftest are on (in every module): a wrong shape reaching an
+    annotated function of sphnn, and an implicit rank promotion, are errors."""
     import jax.numpy as jnp
     import jaxtyping
 

@@ -1,11 +1,15 @@
 """The layout of the package: no import cycles (not even ones hidden in a
 function-local import), no private names imported across modules, every
-module importable on its own, and no module over ~500 lines unless its
-docstring names the one idea it holds."""
+module importable on its own, no module over ~500 lines unless its
+docstring names the one idea it holds, and no concrete class subclassing a
+concrete class (Equinox's abstract/final pattern)."""
 
 from __future__ import annotations
 
+import abc
 import ast
+import importlib
+import inspect
 import json
 import subprocess
 import sys
@@ -159,6 +163,79 @@ def test_large_modules_hold_one_idea():
         if n > MAX_LINES and ONE_IDEA not in doc:
             bad.append(f"{module}: {n} lines and no '{ONE_IDEA}' in its docstring")
     assert not bad, "\n".join(bad)
+
+
+def _abstract(cls) -> bool:
+    """Abstract: named ``Abstract…``, or with abstract methods (``abc``), or an
+    Equinox module with an unset ``AbstractVar``/``AbstractClassVar``."""
+    return (cls.__name__.startswith("Abstract") or inspect.isabstract(cls)
+            or bool(getattr(cls, "__abstractvars__", ()))
+            or bool(getattr(cls, "__abstractclassvars__", ())))
+
+
+def _concrete_on_concrete(classes) -> list[str]:
+    """``Child <- Base`` for every concrete class with a concrete sphnn class
+    anywhere among its bases (its MRO)."""
+    bad = []
+    for cls in classes:
+        if _abstract(cls):
+            continue
+        for base in cls.__mro__[1:]:
+            if base.__module__.split(".")[0] == "sphnn" and not _abstract(base):
+                bad.append(f"{cls.__module__}.{cls.__qualname__} <- "
+                           f"{base.__module__}.{base.__qualname__}")
+    return bad
+
+
+def test_the_final_rule_finds_a_concrete_base():
+    # the checker itself, on classes posing as sphnn's
+    import equinox as eqx
+
+    class Base(eqx.Module):
+        a: int = 0
+
+    class Child(Base):
+        b: int = 1
+
+    class AbstractBase(eqx.Module):
+        a: eqx.AbstractVar[int]
+
+    class Final(AbstractBase):
+        a: int = 0
+
+    class ABase(abc.ABC):
+        @abc.abstractmethod
+        def f(self): ...
+
+    class AFinal(ABase):
+        def f(self):
+            return 1
+
+    for c in (Base, Child, AbstractBase, Final, ABase, AFinal):
+        c.__module__ = "sphnn.fake"
+    assert _concrete_on_concrete([Base, Child, AbstractBase, Final, ABase, AFinal]) == [
+        "sphnn.fake.test_the_final_rule_finds_a_concrete_base.<locals>.Child <- "
+        "sphnn.fake.test_the_final_rule_finds_a_concrete_base.<locals>.Base"]
+
+
+def test_no_concrete_class_subclasses_a_concrete_class():
+    """Shared behaviour lives in abstract bases (``AbstractPHS``,
+    ``AbstractExplicitPHS``, ``AbstractScheme``, …); concrete classes are final.
+    Every class defined in src/sphnn is checked (a module that needs an optional
+    extra, e.g. ray, is skipped)."""
+    classes = []
+    for name in sorted(MODULES):
+        try:
+            module = importlib.import_module(name)
+        except ImportError as err:
+            if (err.name or "").split(".")[0] == "sphnn":
+                raise
+            continue
+        classes += [c for c in vars(module).values()
+                    if inspect.isclass(c) and c.__module__ == name]
+    assert len(classes) > 100
+    bad = _concrete_on_concrete(classes)
+    assert not bad, "concrete classes subclassing concrete classes:\n" + "\n".join(bad)
 
 
 _IMPORT_EACH = """

@@ -57,6 +57,7 @@ def test_train_on_user_csv_and_errors(tmp_path):
                               "--steps", "100", "--out", str(out)])
     assert res.exit_code == 0, res.output
     assert isinstance(nn.load(out), nn.HNN)
+    _assert_train_report(out)
 
     res = runner.invoke(app, ["train", "--system", "mass_spring", "--data", str(csv),
                               "--out", str(tmp_path / "x")])
@@ -69,12 +70,27 @@ def test_train_on_user_csv_and_errors(tmp_path):
     assert res.exit_code == 2 and "config.json" in res.output
 
 
+def _assert_train_report(out):
+    """report.html: the metrics as formatted tables (no raw JSON list) and the loss curve."""
+    page = (out / "report.html").read_text()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert "<h2>Test metrics</h2>" in page and "<table>" in page
+    assert f"<td>state MSE (test rollout)</td><td>{metrics['state_mse']:.4g}</td>" in page
+    assert "<img src='loss.png'" in page and (out / "loss.png").stat().st_size > 5000
+    table = page.split("<h2>All metrics</h2>")[1].split("<h2>Configuration</h2>")[0]
+    assert "[" not in table  # lists shown as formatted entries, never raw JSON
+    history = json.loads((out / "history.json").read_text())
+    assert len(history["step"]) >= 2
+
+
 def test_train_help_shows_data_defaults():
     res = runner.invoke(app, ["train", "--help"])
     assert res.exit_code == 0
     text = " ".join(res.output.split())
     assert "mass_spring: 25 trajectories" in text and "dt = 0.1" in text
     assert "--n-traj" in res.output and "--t1" in res.output
+    centred = next(line for line in res.output.splitlines() if "--no-centred" in line)
+    assert "<bool>" not in centred  # a flag pair shows no type
 
 
 @pytest.mark.slow  # the paper's dd loss from the CLI; CI trains the default (ekf) in test_tutorial

@@ -82,8 +82,9 @@ def test_centred_drift_diffusion_loss_and_law(noisy_data, centred_model):
     # the one-step moment match is Euler-biased in the drift: its eigenvalues are
     # (e^{λΔt} − 1)/Δt ≈ λ + λ²Δt/2, i.e. ≈ 16 % extra decay rate at Δt = 0.05, which
     # accumulates to ≈ 13 % in the mean over [0, 10]
-    assert rel(law["mean_model"], m_true) < 0.2
-    assert rel(law["var_model"], v_true) < 0.2, rel(law["var_model"], v_true)
+    # one initial state: the law's first (only) group
+    assert rel(law["mean_model"][0], m_true) < 0.2
+    assert rel(law["var_model"][0], v_true) < 0.2, rel(law["var_model"][0], v_true)
 
 
 def test_gaussian_nll_learns_sigma(noisy_data):

@@ -7,6 +7,8 @@
   the discrete gradient's balance at round-off, Gauss-2's defect unchanged;
 - Picard with the contraction bound and Newton–Krylov on a ring: converged,
   same paths, |ΔH| per step at round-off for the undamped noise-free ring;
+- Gauss–Seidel sweeps of a separable system and one Newton matrix shared by all
+  paths give the same steps as the generic solves;
 - gradients of the simplified Newton (custom implicit-function JVP) against
   finite differences.
 """
@@ -86,7 +88,7 @@ def test_simplified_newton_same_paths_and_balance(cls, sigma):
 def test_large_ring_midpoint_conserves_energy(iteration):
     N = 150  # 300 unknowns: above the dense limit, "auto" is Newton–Krylov
     sys = agents_ring(N, beta=0.0, sigma=0.0)
-    x0 = agents_ring_initial(N) + 0.1 * jax.random.normal(jax.random.key(0), (2, 2 * N))
+    x0 = agents_ring_initial(N)[None] + 0.1 * jax.random.normal(jax.random.key(0), (2, 2 * N))
     sol = sphnn.solve(sys, x0, 0.1, 0.01, scheme=Midpoint(iteration=iteration))
     assert bool(sol.ok.all())
     E = jax.vmap(jax.vmap(sys.hamiltonian))(sol.x)
@@ -117,3 +119,40 @@ def test_implicit_root_gradient_matches_finite_differences():
         fd = [(loss(x0.at[i].add(eps), scheme) - loss(x0.at[i].add(-eps), scheme)) / (2 * eps)
               for i in range(2)]
         np.testing.assert_allclose(np.asarray(g), np.asarray(fd), rtol=1e-6, atol=1e-9)
+
+
+
+def test_gauss_seidel_sweeps_match_the_generic_stage_solve():
+    # the separable ring's Picard iteration sweeps its halves (Gauss–Seidel, here for
+    # the 2-stage Gauss method); the same ring as a plain PHS iterates on the full
+    # state: same stage solution, with damping, noise and a feedback input
+    N = 4
+    fast, slow = agents_ring(N, beta=0.3, sigma=0.2), generic_ring(N, beta=0.3, sigma=0.2)
+    x0 = agents_ring_initial(N)[None] + 0.1 * jax.random.normal(jax.random.key(5), (3, 2 * N))
+    kw = dict(key=jax.random.key(6), save_every=5, control=lambda t, x: 0.1 * x[N:])
+    a = sphnn.solve(fast, x0, 0.1, 0.01, scheme=Gauss2(iteration="picard"), **kw)
+    b = sphnn.solve(slow, x0, 0.1, 0.01, scheme=Gauss2(iteration="picard"), **kw)
+    assert bool(a.ok.all()) and bool(b.ok.all())
+    np.testing.assert_allclose(a.x, b.x, atol=1e-11)
+    for k in ("dissipated", "supplied", "noise"):
+        np.testing.assert_allclose(a.balance[k], b.balance[k], atol=1e-11)
+
+
+def test_shared_jacobian_gives_the_same_steps():
+    # linear drift, additive noise: the Newton matrix is the same on every path
+    N = 3
+    sys = agents_ring(N)
+    x0 = agents_ring_initial(N)[None] + 0.1 * jax.random.normal(jax.random.key(7), (4, 2 * N))
+    kw = dict(key=jax.random.key(8), save_every=2)
+    a = sphnn.solve(sys, x0, 0.2, 0.02, scheme=Gauss2(shared_jacobian=True), **kw)
+    b = sphnn.solve(sys, x0, 0.2, 0.02, scheme=Gauss2(), **kw)
+    assert bool(a.ok.all())
+    np.testing.assert_allclose(a.x, b.x, atol=1e-12)
+    # nonlinear (Duffing): the shared matrix is approximate, the solution the same
+    d = duffing()
+    y0 = jax.random.uniform(jax.random.key(9), (4, 2), minval=-1.5, maxval=1.5)
+    dg = DiscreteGradient
+    c = sphnn.solve(d, y0, 0.5, 0.05, scheme=dg(shared_jacobian=True), save_every=5)
+    e = sphnn.solve(d, y0, 0.5, 0.05, scheme=dg(), save_every=5)
+    assert bool(c.ok.all())
+    np.testing.assert_allclose(c.x, e.x, atol=1e-10)

@@ -279,10 +279,13 @@ def test_stochastic_rotation_mean_decays():
 # --------------------------------------------------------------- registry
 @pytest.mark.parametrize("name", sorted(systems.REGISTRY))
 def test_registry_builds_every_system(name):
+    from sphnn.base import AbstractPHS
     from sphnn.constrained import ConstrainedPHS
+    from sphnn.structure import AbstractExplicitPHS
 
     sys = systems.get(name)
-    assert isinstance(sys, sphnn.PHS | ConstrainedPHS)
+    assert isinstance(sys, AbstractPHS)
+    assert isinstance(sys, AbstractExplicitPHS | ConstrainedPHS)
     assert sys.name == name
     x0 = jnp.asarray(systems.initial_state(name))
     assert x0.shape == (sys.state_dim,)

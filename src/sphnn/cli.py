@@ -161,7 +161,7 @@ def _scheme_names() -> str:
 @user_errors
 def simulate(
     system: str = typer.Argument(..., help="a name from `sphnn systems`"),
-    set_: list[str] = typer.Option(None, "--set", help="system parameter k=v (repeatable)"),
+    set_: list[str] | None = typer.Option(None, "--set", help="system parameter k=v (repeatable)"),
     paths: int = typer.Option(100, "--paths", help="number of paths"),
     t1: float = typer.Option(10.0, "--t1", help="final time"),
     dt: float = typer.Option(0.01, "--dt", help="time step"),
@@ -169,15 +169,17 @@ def simulate(
                                + _scheme_names()),
     seed: int = typer.Option(0, "--seed", help="seed of the jax.random key"),
     save_every: int = typer.Option(1, "--save-every", help="keep every k-th state"),
-    x0: str = typer.Option(None, "--x0", help="initial state, comma separated"),
+    x0: str | None = typer.Option(None, "--x0", help="initial state, comma separated"),
     out_file: Path = typer.Option(..., "--out", help="output file: .npz (paths + JSON meta, what "
                                   "`sphnn passivity` reads) or .csv (trajectory, t, q, p, ...)"),
     force: bool = typer.Option(False, "--force", help="overwrite an existing output file"),
     x64: bool = typer.Option(False, "--x64", help="simulate in float64"),
-    observe: str = typer.Option(None, "--observe", help="save running statistics (mean, var, "
-                                "se) instead of paths: built-ins H, x, moments, ledger, "
-                                "passivity, comma separated (memory O(chunk))"),
-    chunk_size: int = typer.Option(None, "--chunk-size", help="paths per chunk with --observe"),
+    observe: str | None = typer.Option(
+        None, "--observe", help="save running statistics (mean, var, "
+        "se) instead of paths: built-ins H, x, moments, ledger, "
+        "passivity, comma separated (memory O(chunk))"),
+    chunk_size: int | None = typer.Option(
+        None, "--chunk-size", help="paths per chunk with --observe"),
     distributed: bool = typer.Option(False, "--distributed", help="join a jax.distributed run "
                                      "(SPHNN_COORDINATOR, SPHNN_NUM_PROCESSES, SPHNN_PROCESS_ID;"
                                      " docs/scale_out.md); process 0 writes --out"),
@@ -301,7 +303,8 @@ def reproduce(
     out_dir: Path = typer.Option(Path("runs"), "--out", help="output folder"),
     force: bool = typer.Option(False, "--force", help="replace existing experiment folders"),
     seed: int = typer.Option(0, "--seed", help="seed of every jax.random key"),
-    set_: list[str] = typer.Option(None, "--set", help="override a setting k=v (repeatable)"),
+    set_: list[str] | None = typer.Option(
+        None, "--set", help="override a setting k=v (repeatable)"),
     x64: bool = typer.Option(True, "--x64/--x32", help="float64 (default) or float32"),
     ray: bool = typer.Option(False, "--ray", help="run the experiments as parallel Ray jobs "
                              "(the optional extra sphnn\\[ray]); same metrics as serially"),
@@ -377,94 +380,106 @@ def _train_help() -> str:
 @app.command(help=_train_help())
 @user_errors
 def train(
-    system: str = typer.Option(None, "--system", help="a name from `sphnn systems`"),
-    set_: list[str] = typer.Option(None, "--set", help="system parameter k=v (repeatable)"),
-    data: Path = typer.Option(None, "--data", help="your trajectories (.npz or .csv)"),
+    system: str | None = typer.Option(None, "--system", help="a name from `sphnn systems`"),
+    set_: list[str] | None = typer.Option(None, "--set", help="system parameter k=v (repeatable)"),
+    data: Path | None = typer.Option(None, "--data", help="your trajectories (.npz or .csv)"),
     model: str = typer.Option("phnn", "--model", help=_names_help("model")),
-    loss: str = typer.Option(None, "--loss", help=_names_help("loss")
-                             + " (default: ekf for stochastic-phnn, else qp)"),
-    time_column: str = typer.Option(None, "--time-column", help="CSV: the time column "
-                                    "(default: t or time)"),
-    trajectory_column: str = typer.Option(None, "--trajectory-column",
-                                          help="CSV: the trajectory id column (default: "
-                                               "trajectory, traj, path, run or id)"),
-    state_columns: str = typer.Option(None, "--state-columns",
-                                      help="CSV: state columns, comma separated, in the order "
-                                           "x = (q, p) (default: q, p / q1.., p1.. / x1..)"),
-    input_columns: str = typer.Option(None, "--input-columns",
-                                      help="CSV: input columns (default: u, u1..)"),
-    ignore_columns: str = typer.Option(None, "--ignore-columns",
-                                       help="CSV: columns to skip (others not recognised are "
-                                            "refused)"),
-    steps: int = typer.Option(None, "--steps", help="optimiser steps (default: 4000 for "
-                              "stochastic-phnn, else 2000)"),
+    loss: str | None = typer.Option(None, "--loss", help=_names_help("loss")
+                                    + " (default: ekf for stochastic-phnn, else qp)"),
+    time_column: str | None = typer.Option(None, "--time-column", help="CSV: the time column "
+                                           "(default: t or time)"),
+    trajectory_column: str | None = typer.Option(None, "--trajectory-column",
+                                                 help="CSV: the trajectory id column (default: "
+                                                      "trajectory, traj, path, run or id)"),
+    state_columns: str | None = typer.Option(
+        None, "--state-columns",
+        help="CSV: state columns, comma separated, in the order "
+             "x = (q, p) (default: q, p / q1.., p1.. / x1..)"),
+    input_columns: str | None = typer.Option(None, "--input-columns",
+                                             help="CSV: input columns (default: u, u1..)"),
+    ignore_columns: str | None = typer.Option(
+        None, "--ignore-columns",
+        help="CSV: columns to skip (others not recognised are "
+             "refused)"),
+    steps: int | None = typer.Option(None, "--steps", help="optimiser steps (default: 4000 for "
+                                     "stochastic-phnn, else 2000)"),
     seed: int = typer.Option(0, "--seed", help="seed for data, initialisation and batches"),
     out_dir: Path = typer.Option(..., "--out", help="output folder"),
-    n_traj: int = typer.Option(None, "--n-traj", help="training+validation trajectories"),
-    n_test: int = typer.Option(None, "--n-test", help="test trajectories"),
-    t1: float = typer.Option(None, "--t1", help="final time of each trajectory"),
-    dt: float = typer.Option(None, "--dt", help="sampling interval"),
-    batch_size: int = typer.Option(None, "--batch-size",
-                                   help="minibatch size (default: 4096 stochastic, 256 else)"),
-    lr: float = typer.Option(None, "--lr", help="peak learning rate (cosine decay) "
-                             "(default: 3e-3)"),
+    n_traj: int | None = typer.Option(None, "--n-traj", help="training+validation trajectories"),
+    n_test: int | None = typer.Option(None, "--n-test", help="test trajectories"),
+    t1: float | None = typer.Option(None, "--t1", help="final time of each trajectory"),
+    dt: float | None = typer.Option(None, "--dt", help="sampling interval"),
+    batch_size: int | None = typer.Option(
+        None, "--batch-size",
+        help="minibatch size (default: 4096 stochastic, 256 else)"),
+    lr: float | None = typer.Option(None, "--lr", help="peak learning rate (cosine decay) "
+                                    "(default: 3e-3)"),
     width: int = typer.Option(64, "--width", help="hidden width of the networks"),
-    lam: float = typer.Option(None, "--lam", help="λ of the drift-diffusion loss "
-                              "(default: 1 centred, 100 uncentred)"),
+    lam: float | None = typer.Option(None, "--lam", help="λ of the drift-diffusion loss "
+                                     "(default: 1 centred, 100 uncentred)"),
     alpha: float = typer.Option(1e-5, "--alpha", help="α (ℓ1 on Σ) of the drift-diffusion loss"),
     lam_e: float = typer.Option(1.0, "--lam-e", help="λ_E of the VER loss"),
-    centred: bool = typer.Option(True, "--centred/--no-centred",
+    centred: bool = typer.Option(True, "--centred/--no-centred", metavar="",  # a flag: no <bool>
                                  help="centred (unbiased) drift-diffusion loss, or the paper's"),
-    dissipation: str = typer.Option(None, "--dissipation",
-                                    help="stochastic-phnn: R on the momenta only (momenta; the "
-                                         "default for x = (q, p)), any PSD R (full; the default "
-                                         "for odd n) or none"),
+    dissipation: str | None = typer.Option(
+        None, "--dissipation",
+        help="stochastic-phnn: R on the momenta only (momenta; the "
+             "default for x = (q, p)), any PSD R (full; the default "
+             "for odd n) or none"),
     separable: bool = typer.Option(False, "--separable/--no-separable",
                                    help="H = T(p) + V(q)"),
     kinetic: str = typer.Option("quadratic", "--kinetic",
                                 help="with --separable: T(p) = ½pᵀM⁻¹p (quadratic) or learned"),
-    mass: float = typer.Option(None, "--mass", help="known mass M (implies --separable, "
-                               "quadratic kinetic energy)"),
+    mass: float | None = typer.Option(None, "--mass", help="known mass M (implies --separable, "
+                                      "quadratic kinetic energy)"),
     coisotropic: bool = typer.Option(False, "--coisotropic/--no-coisotropic",
                                      help="stochastic-phnn: project Σ (passive by construction)"),
     x64: bool = typer.Option(False, "--x64/--x32", help="train in float64 or float32"),
     force: bool = typer.Option(False, "--force", help="overwrite a non-empty output folder"),
-    inputs: str = typer.Option(None, "--inputs", help="learn a part with an input port from "
-                               "the recorded inputs u: default (G = [0; I]), learned, or a JSON "
-                               "matrix G; with --system the data are multisine-excited"),
-    port_mask: str = typer.Option(None, "--port-mask", help="with --inputs: a JSON 0/1 matrix "
-                                  "of the learned entries of G, the others known from --inputs "
-                                  "(e.g. --inputs default --port-mask '[[0], [1]]')"),
-    forcing: bool = typer.Option(None, "--forcing/--no-forcing",
-                                 help="learn an external force F(t) on the momenta (default: "
-                                      "on for a --system with a forcing, off for --data)"),
-    forcing_width: int = typer.Option(None, "--forcing-width",
-                                      help="phnn: hidden width of the force network (32)"),
+    inputs: str | None = typer.Option(
+        None, "--inputs", help="learn a part with an input port from "
+        "the recorded inputs u: default (G = [0; I]), learned, or a JSON "
+        "matrix G; with --system the data are multisine-excited"),
+    port_mask: str | None = typer.Option(
+        None, "--port-mask", help="with --inputs: a JSON 0/1 matrix "
+        "of the learned entries of G, the others known from --inputs "
+        "(e.g. --inputs default --port-mask '[[0], [1]]')"),
+    forcing: bool | None = typer.Option(
+        None, "--forcing/--no-forcing",
+        help="learn an external force F(t) on the momenta (default: "
+             "on for a --system with a forcing, off for --data)"),
+    forcing_width: int | None = typer.Option(None, "--forcing-width",
+                                             help="phnn: hidden width of the force network (32)"),
     depth: int = typer.Option(2, "--depth", help="hidden layers of the networks"),
-    activation: str = typer.Option(None, "--activation",
-                                   help="tanh (default), softplus, sin or silu (smooth only)"),
-    damping: str = typer.Option(None, "--damping", help="phnn: the damping N: "
-                                + _names_help("damping") + " or none (default dissipative)"),
-    init_damping: float = typer.Option(None, "--init-damping",
-                                       help="initial damping scale (0.1)"),
-    structure: str = typer.Option(None, "--structure", help="stochastic-phnn: J "
-                                  + _names_help("structure") + " (default canonical)"),
-    diffusion: str = typer.Option(None, "--diffusion", help="stochastic-phnn: Σ "
-                                  + _names_help("noise") + " (default diagonal)"),
-    noise_dim: int = typer.Option(None, "--noise-dim",
-                                  help="stochastic-phnn with --diffusion full: noise columns"),
-    state_noise: bool = typer.Option(None, "--state-noise/--constant-noise",
-                                     help="stochastic-phnn: Σ(x) a network of x, or constant"),
-    convention: str = typer.Option(None, "--convention", help="stochastic-phnn: read Σ in the "
-                                   "ito or stratonovich sense (default ito; stratonovich with "
-                                   "--coisotropic)"),
-    init_noise: float = typer.Option(None, "--init-noise", help="stochastic-phnn: initial Σ "
-                                     "scale (0.1)"),
-    period: float = typer.Option(None, "--period", help="ver: rollout window of L_VER "
-                                 "(default: one period of the system, 2π for --data)"),
-    loss_option: list[str] = typer.Option(None, "--loss-option", help="any option k=v of the "
-                                          "loss (repeatable), e.g. --loss rollout --loss-option "
-                                          "substeps=8, --loss ver --loss-option n_rollouts=8"),
+    activation: str | None = typer.Option(
+        None, "--activation",
+        help="tanh (default), softplus, sin or silu (smooth only)"),
+    damping: str | None = typer.Option(None, "--damping", help="phnn: the damping N: "
+                                       + _names_help("damping") + " or none (default dissipative)"),
+    init_damping: float | None = typer.Option(None, "--init-damping",
+                                              help="initial damping scale (0.1)"),
+    structure: str | None = typer.Option(None, "--structure", help="stochastic-phnn: J "
+                                         + _names_help("structure") + " (default canonical)"),
+    diffusion: str | None = typer.Option(None, "--diffusion", help="stochastic-phnn: Σ "
+                                         + _names_help("noise") + " (default diagonal)"),
+    noise_dim: int | None = typer.Option(
+        None, "--noise-dim",
+        help="stochastic-phnn with --diffusion full: noise columns"),
+    state_noise: bool | None = typer.Option(
+        None, "--state-noise/--constant-noise",
+        help="stochastic-phnn: Σ(x) a network of x, or constant"),
+    convention: str | None = typer.Option(
+        None, "--convention", help="stochastic-phnn: read Σ in the "
+        "ito or stratonovich sense (default ito; stratonovich with "
+        "--coisotropic)"),
+    init_noise: float | None = typer.Option(None, "--init-noise", help="stochastic-phnn: initial Σ "
+                                            "scale (0.1)"),
+    period: float | None = typer.Option(None, "--period", help="ver: rollout window of L_VER "
+                                        "(default: one period of the system, 2π for --data)"),
+    loss_option: list[str] | None = typer.Option(
+        None, "--loss-option", help="any option k=v of the "
+        "loss (repeatable), e.g. --loss rollout --loss-option "
+        "substeps=8, --loss ver --loss-option n_rollouts=8"),
 ):
     from .nn.cli_commands import metrics_rows
     from .nn.cli_commands import train as run_train
@@ -512,20 +527,24 @@ def train(
 @user_errors
 def evaluate(
     directory: Path = typer.Argument(..., help="a folder written by `sphnn train`"),
-    data: Path = typer.Option(None, "--data", help="evaluate on your trajectories (.npz/.csv) "
-                              "instead of the run's test.npz"),
-    seed: int = typer.Option(None, "--seed", help="key of the stochastic rollouts (default: the "
-                             "run's, which reproduces train's numbers)"),
-    reference: str = typer.Option(None, "--reference", help="the true system (a name from "
-                                  "`sphnn systems`) to compare σ, drift and energy with"),
-    set_: list[str] = typer.Option(None, "--set", help="parameter k=v of --reference"),
-    time_column: str = typer.Option(None, "--time-column", help="CSV: the time column"),
-    trajectory_column: str = typer.Option(None, "--trajectory-column",
-                                          help="CSV: the trajectory id column"),
-    state_columns: str = typer.Option(None, "--state-columns", help="CSV: state columns"),
-    input_columns: str = typer.Option(None, "--input-columns", help="CSV: input columns"),
-    ignore_columns: str = typer.Option(None, "--ignore-columns", help="CSV: columns to skip"),
-    out_file: Path = typer.Option(None, "--out", help="also write the metrics to this .json"),
+    data: Path | None = typer.Option(
+        None, "--data", help="evaluate on your trajectories (.npz/.csv) "
+        "instead of the run's test.npz"),
+    seed: int | None = typer.Option(
+        None, "--seed", help="key of the stochastic rollouts (default: the "
+        "run's, which reproduces train's numbers)"),
+    reference: str | None = typer.Option(None, "--reference", help="the true system (a name from "
+                                         "`sphnn systems`) to compare σ, drift and energy with"),
+    set_: list[str] | None = typer.Option(None, "--set", help="parameter k=v of --reference"),
+    time_column: str | None = typer.Option(None, "--time-column", help="CSV: the time column"),
+    trajectory_column: str | None = typer.Option(None, "--trajectory-column",
+                                                 help="CSV: the trajectory id column"),
+    state_columns: str | None = typer.Option(None, "--state-columns", help="CSV: state columns"),
+    input_columns: str | None = typer.Option(None, "--input-columns", help="CSV: input columns"),
+    ignore_columns: str | None = typer.Option(
+        None, "--ignore-columns", help="CSV: columns to skip"),
+    out_file: Path | None = typer.Option(
+        None, "--out", help="also write the metrics to this .json"),
     force: bool = typer.Option(False, "--force", help="overwrite an existing --out file"),
 ):
     """Evaluate a trained model (on its test trajectories by default: the numbers

@@ -19,7 +19,7 @@ def register(app: typer.Typer, user_errors, parse_settings, console, out) -> Non
             "lqr", "--controller",
             help="damping, ida, lqr, lqr_mu (LQR + stochastic compensation μ), nn "
                  "(neural gradient field) or cmaes (CMA-ES-tuned gains)"),
-        set_: list[str] = typer.Option(
+        set_: list[str] | None = typer.Option(
             None, "--set", help="k=v (repeatable): a system parameter, or a controller "
                                 "setting (gain, k_d, q_star, q, r, rho, generations, "
                                 "population, std_init, cmaes_r, train_paths, nn_steps, "

@@ -42,7 +42,7 @@ reduction, consistent states and checks.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, final
 
 import equinox as eqx
@@ -121,7 +121,8 @@ class ConstrainedPHS(AbstractPHS):
     def __init__(self, hamiltonian: Callable, J: Matrix, R: Matrix = None, G: Matrix = None,
                  noise: Matrix = None, *, multiplier_dim: int, state_dim: int | None = None,
                  convention: str = "ito", correlation=None, control: Callable | None = None,
-                 name: str = "constrained", params: dict | None = None, parts: tuple = (),
+                 name: str = "constrained", params: dict | None = None,
+                 parts: Mapping[str, Sequence[int]] | tuple = (),
                  labels: tuple = (), validate: bool = True):
         if convention not in ("ito", "stratonovich"):
             raise ValueError(f"convention must be 'ito' or 'stratonovich', got {convention!r}")

@@ -19,6 +19,10 @@ def matvec(M, v):
     """``M v`` for a dense matrix or a lineax operator (never materialised)."""
     if isinstance(M, lx.AbstractLinearOperator):
         return M.mv(v)
+    if jnp.ndim(M) == 2 and jnp.ndim(v) == 1:
+        # ``v Mᵀ``: vmapped over paths this is a (paths, n) × (n, n)ᵀ product
+        # whose result needs no transpose (``M v`` gives (n, paths)).
+        return v @ M.T
     return M @ v
 
 

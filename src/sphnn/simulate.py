@@ -13,11 +13,12 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import ArrayLike, Float, PRNGKeyArray
+from jaxtyping import ArrayLike, PRNGKeyArray
 
 from .resources import check_run_memory
 from .schemes import AbstractScheme, get_scheme
 from .solve import NOT_CONVERGED, solve
+from .streaming import Streamed
 from .trajectory import Trajectory
 from .version import __version__
 
@@ -32,7 +33,7 @@ def _version() -> str:
 
 def simulate(
     system,
-    x0: Float[ArrayLike, " n"] | Float[ArrayLike, "P n"],
+    x0: ArrayLike,  # (n,) or (P, n): checked by solve, with an error naming x0
     t1: float,
     dt: float,
     *,
@@ -43,7 +44,7 @@ def simulate(
     control_period: float | None = None,
     save_every: int = 1,
     t0: float = 0.0,
-    increments: Float[ArrayLike, "P steps M"] | None = None,
+    increments: ArrayLike | None = None,  # (P, steps, M): checked by solve
     keep_increments: bool = True,
     truncate_increments: bool | float = False,
     progress: bool | None = None,
@@ -53,7 +54,7 @@ def simulate(
     streams: str | None = None,
     devices=None,
     mesh=None,
-) -> Trajectory:
+) -> Trajectory | Streamed:
     """Simulate ``n_paths`` paths of ``system`` on ``[t0, t1]`` with step ``dt``.
 
     The arguments are those of [`sphnn.solve`][sphnn.solve.solve] (see there), plus
@@ -143,8 +144,6 @@ def _host(a) -> np.ndarray:
 
 
 def _streamed(system, sol, scheme, t0, dt, key, n_paths, x0, save_every, meta):
-    from .streaming import Streamed
-
     step = int(sol.first_bad_step)
     if step >= 0:
         reason = ("the implicit solve did not converge" if int(sol.status) == NOT_CONVERGED

@@ -81,13 +81,13 @@ class Solution(eqx.Module):
     over all paths."""
 
     t: Float[Array, " T"]
-    x: Float[Array, "P T n"]
+    x: Float[Array, "P T n"] | None  # None (and scalar status) with observe=
     u: Float[Array, "P T m"] | None
     y: Float[Array, "P T m"] | None
     dW: Float[Array, "P Tm1 M"] | None
     balance: dict | None
-    status: Int[Array, " P"]
-    first_bad_step: Int[Array, " P"]
+    status: Int[Array, " P"] | Int[Array, ""]
+    first_bad_step: Int[Array, " P"] | Int[Array, ""]
     observed: dict | None = None
 
     @property
@@ -98,7 +98,7 @@ class Solution(eqx.Module):
 
 def solve(
     system,
-    x0: Float[ArrayLike, " n"] | Float[ArrayLike, "P n"],
+    x0: ArrayLike,  # (n,) or (P, n): checked below, with an error naming x0
     t1: float | Array | None,  # None with steps=: the grid is t0 + k dt (t0, dt may be traced)
     dt: float | Array,
     *,
@@ -109,7 +109,7 @@ def solve(
     control_period: float | None = None,
     save_every: int = 1,
     t0: float | Array = 0.0,
-    increments: Float[ArrayLike, "P steps M"] | None = None,
+    increments: ArrayLike | None = None,  # (P, steps, M): checked, with a named error
     keep_increments: bool = True,
     truncate_increments: bool | float = False,
     adjoint: str = "checkpointed",

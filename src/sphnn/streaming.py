@@ -141,7 +141,7 @@ class Moments(eqx.Module):
     """``(n, m, M₂)`` of a group of values (leaves of ``mean`` and ``m2``
     share the tree of the observables)."""
 
-    n: Float[Array, ""]
+    n: Float[Array | np.ndarray, "*groups"]  # () for one group, (nb,) per block
     mean: dict
     m2: dict
 

@@ -12,15 +12,18 @@ always Stratonovich, and a correlation matrix ``C`` between all Brownian
 columns ``B(x) = [ε_S V_S, ε_C G diag(u), Σ]``.
 """
 
-from __future__ import annotations
+# No ``from __future__ import annotations``: Equinox reads AbstractVar
+# annotations as objects and refuses them as strings.
 
-from collections.abc import Callable
+import dataclasses
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Literal
 
 import equinox as eqx
 import jax.numpy as jnp
+import lineax as lx
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from .base import AbstractPHS
 from .calculus import drift_correction
@@ -57,143 +60,29 @@ def canonical_J(d: int) -> Float[Array, "n n"]:
     return jnp.block([[zero, eye], [-eye, zero]])
 
 
-class PHS(AbstractPHS):
-    """A stochastic port-Hamiltonian system.
+class AbstractExplicitPHS(AbstractPHS):
+    """What every explicit SPHS offers, written once on its fields: the sizes,
+    the drift in both conventions (paper eq. (33), (49)), the Euler step, the
+    noise increment, the outputs, the conversions between conventions and the
+    validation.
 
-    **Parameters**
+    Equinox's abstract/final pattern: the final classes hold the fields and
+    build them, [`sphnn.PHS`][sphnn.PHS] (the general form) and the fast paths
+    [`sphnn.structured.SeparablePHS`][sphnn.structured.SeparablePHS] and
+    [`sphnn.structured_network.NetworkPHS`][sphnn.structured_network.NetworkPHS],
+    which take the fields of a validated ``PHS`` ([`adopt`][sphnn.structure.adopt])
+    and override the hot methods. Test "is an explicit SPHS" with
+    ``isinstance(system, AbstractExplicitPHS)``."""
 
-    - `hamiltonian`:
-      ``H: R^n -> R``, any JAX-traceable function (or Equinox module).
-    - `J`, `R`, `G`, `noise`:
-      Interconnection (skew), dissipation (symmetric PSD), input port
-      ``(n, m_u)`` and noise ``Σ`` ``(n, m)``: each an array, a callable
-      ``x -> array``, or a ``lineax`` linear operator (for large sparse
-      structure, e.g. [`sphnn.systems.agents_ring`][sphnn.systems.agents_ring]).
-    - `convention`:
-      How ``Σ dW`` is read: ``"ito"`` or ``"stratonovich"``.
-    - `structure_noise`, `control_noise`:
-      ``ε_S`` and ``ε_C`` of the drivers ``t + ε W`` (always Stratonovich).
-    - `correlation`:
-      ``C`` with ``d⟨W^k, W^l⟩ = C_kl dt`` over all Brownian columns in the
-      order ``[structure, controls, noise]``; identity by default.
-    - `control`:
-      Default input ``u(t, x)`` entering through ``G`` (e.g. a forcing),
-      used when a simulation is given no control of its own.
-    - `extra_drift`:
-      A drift term ``x -> a(x)`` outside the ``(J − R)∇H`` form, written in
-      the system's own convention. It appears when a system is converted
-      between Itô and Stratonovich (`to_ito`, `to_stratonovich`).
-    - `state_dim`:
-      Needed only when ``J`` is a callable.
-    - `parts`:
-      ``{name: (start, stop)}`` state slices of the subsystems of an
-      interconnection ([`sphnn.interconnect`][sphnn.interconnect.interconnect]); simulated
-      trajectories carry it as ``meta["parts"]`` for ``traj.part(name)``.
-    - `validate`:
-      Check the structure on construction (skipped under tracing): ``True``
-      at one probe state; an integer ``k`` at ``k`` states sampled around
-      the probe on the scales 0.3, 1, 3 and 10 (a ``J(x)`` that is skew only
-      near the probe is caught); an array ``(k, n)`` at those states (e.g.
-      visited states); ``False`` not at all.
-    """
-
-    hamiltonian: Callable
-    J: Matrix
-    R: Matrix
-    G: Matrix
-    noise: Matrix
-    convention: Convention = eqx.field(static=True)
-    structure_noise: float = eqx.field(static=True)
-    control_noise: float = eqx.field(static=True)
-    correlation: Array | None
-    control: Callable | None
-    extra_drift: Callable | None
-    state_dim: int = eqx.field(static=True)
-    input_dim: int = eqx.field(static=True)
-    base_noise_dim: int = eqx.field(static=True)
-    name: str = eqx.field(static=True)
-    params: tuple = eqx.field(static=True)
-    parts: tuple = eqx.field(static=True)  # ((name, (start, stop)), ...) of an interconnection
-
-    def __init__(
-        self,
-        hamiltonian: Callable,
-        J: Matrix,
-        R: Matrix = None,
-        G: Matrix = None,
-        noise: Matrix = None,
-        convention: Convention = "ito",
-        structure_noise: float = 0.0,
-        control_noise: float = 0.0,
-        correlation=None,
-        *,
-        control: Callable | None = None,
-        extra_drift: Callable | None = None,
-        state_dim: int | None = None,
-        name: str = "custom",
-        params: dict | None = None,
-        parts: tuple = (),
-        validate: bool | int | Array = True,
-        probe: Array | None = None,
-    ):
-        if convention not in ("ito", "stratonovich"):
-            raise ValueError(
-                f"convention must be 'ito' or 'stratonovich', got {convention!r}"
-            )
-        if not callable(hamiltonian):
-            raise ValueError(
-                f"hamiltonian must be a callable x -> scalar, got {type(hamiltonian).__name__}"
-            )
-        self.hamiltonian = hamiltonian
-        self.J = to_field(J)
-        self.R = to_field(R)
-        self.G = to_field(G)
-        self.noise = to_field(noise)
-        self.convention = convention
-        self.structure_noise = float(structure_noise)
-        self.control_noise = float(control_noise)
-        self.control = control
-        self.extra_drift = extra_drift
-        self.name = name
-        self.params = tuple(sorted((params or {}).items()))
-        self.parts = tuple((str(k), (int(a), int(b))) for k, (a, b) in dict(parts).items())
-
-        if is_constant(self.J):
-            shape = operator_shape(self.J)
-            if len(shape) != 2 or shape[0] != shape[1]:
-                raise ValueError(f"J must be a square (n, n) matrix, got shape {shape}")
-            n = shape[0]
-            if state_dim is not None and state_dim != n:
-                raise ValueError(f"state_dim={state_dim} but J has shape {shape}")
-        elif state_dim is None:
-            if probe is None:
-                raise ValueError("J is a callable: pass state_dim (or a probe state)")
-            n = int(jnp.shape(probe)[0])
-        else:
-            n = int(state_dim)
-        self.state_dim = n
-        x = probe_state(n) if probe is None else jnp.asarray(probe, dtype=float)
-
-        self.input_dim = column_count("G", evaluate(self.G, x), n)
-        self.base_noise_dim = column_count("noise", evaluate(self.noise, x), n)
-
-        M = self.noise_dim
-        if correlation is None:
-            self.correlation = None
-        else:
-            C = jnp.asarray(correlation, dtype=float)
-            if C.shape != (M, M):
-                raise ValueError(
-                    f"correlation must be ({M}, {M}) over the Brownian columns "
-                    f"[structure, controls, noise], got shape {C.shape}"
-                )
-            check_correlation(C)
-            self.correlation = C
-
-        if not is_traced(x, self):
-            states = validation_states(validate, x, n)
-            if states is not None:
-                self.validate(states)
+    convention: eqx.AbstractVar[Convention]
+    structure_noise: eqx.AbstractVar[float]
+    control_noise: eqx.AbstractVar[float]
+    correlation: eqx.AbstractVar[Array | None]
+    extra_drift: eqx.AbstractVar[Callable | None]
+    base_noise_dim: eqx.AbstractVar[int]
+    name: eqx.AbstractVar[str]
+    params: eqx.AbstractVar[tuple]
+    parts: eqx.AbstractVar[tuple]
 
     # ----------------------------------------------------------------- sizes
     @property
@@ -235,11 +124,13 @@ class PHS(AbstractPHS):
     def structure_field(self, x: Float[Array, " n"]) -> Float[Array, " n"]:
         """``V_S(x) = (J(x) − R(x)) ∇H(x)``."""
         e = self.grad_H(x)
-        f = matvec(self.J_at(x), e)
-        Rx = self.R_at(x)
-        if Rx is not None:
-            f = f - matvec(Rx, e)
-        return f
+        Jx, Rx = self.J_at(x), self.R_at(x)
+        if Rx is None:
+            return matvec(Jx, e)
+        if not (isinstance(Jx, lx.AbstractLinearOperator)
+                or isinstance(Rx, lx.AbstractLinearOperator)):
+            return matvec(Jx - Rx, e)  # one product; a constant J − R is formed once
+        return matvec(Jx, e) - matvec(Rx, e)
 
     def input_value(self, t, x, u=None) -> Float[Array, " m_u"]:
         """The input at ``(t, x)``: ``u`` itself, ``u(t, x)`` for a feedback, or
@@ -338,7 +229,7 @@ class PHS(AbstractPHS):
         return rmatvec(self.noise_at(x), self.grad_H(x))
 
     # ----------------------------------------------------------- conventions
-    def _replace(self, **changes) -> PHS:
+    def _replace(self, **changes) -> "PHS":
         fields = dict(
             hamiltonian=self.hamiltonian, J=self.J, R=self.R, G=self.G, noise=self.noise,
             convention=self.convention, structure_noise=self.structure_noise,
@@ -349,7 +240,7 @@ class PHS(AbstractPHS):
         fields.update(changes)
         return PHS(**fields)
 
-    def _shifted(self, sign: float, mask: np.ndarray, convention: Convention) -> PHS:
+    def _shifted(self, sign: float, mask: np.ndarray, convention: Convention) -> "PHS":
         if self.base_noise_dim == 0 or is_constant(self.noise) or self.convention == convention:
             return self._replace(convention=convention)
         if self.control_noise and self.input_dim and self.correlation is not None:
@@ -371,20 +262,20 @@ class PHS(AbstractPHS):
 
         return self._replace(convention=convention, extra_drift=new_extra)
 
-    def to_ito(self) -> PHS:
+    def to_ito(self) -> "PHS":
         """The same SDE with ``Σ`` read in the Itô sense: the correction
         ``½ Σ_{k∈Σ} Σ_l C_kl (D Σ_k) B_l`` moves into the drift."""
         mask = np.zeros(self.noise_dim, bool)
         mask[self.noise_dim - self.base_noise_dim :] = True
         return self._shifted(+1.0, mask, "ito")
 
-    def to_stratonovich(self) -> PHS:
+    def to_stratonovich(self) -> "PHS":
         """The same SDE with ``Σ`` read in the Stratonovich sense."""
         mask = np.zeros(self.noise_dim, bool)
         mask[self.noise_dim - self.base_noise_dim :] = True
         return self._shifted(-1.0, mask, "stratonovich")
 
-    def noise_free(self) -> PHS:
+    def noise_free(self) -> "AbstractExplicitPHS":
         """The ODE ``ẋ = b(x)`` of the Itô drift: every Brownian column removed,
         the Itô correction they carried kept as an extra drift (the noise-free
         flow of an SDE, e.g. of a learned model).
@@ -408,7 +299,9 @@ class PHS(AbstractPHS):
                              convention="ito", extra_drift=new_extra)
 
     # ------------------------------------------------------------ validation
-    def validate(self, xs: Float[Array, "k n"] | None = None, *, rtol: float | None = None) -> PHS:
+    # Not `Self`: the jaxtyping hook checks methods one by one, where beartype refuses it.
+    def validate(self, xs: Float[ArrayLike, "k n"] | Float[ArrayLike, " n"] | None = None, *,
+                 rtol: float | None = None) -> "AbstractExplicitPHS":
         """Check the structure at the states ``xs`` (``(k, n)`` or ``(n,)``).
 
         Raises a ``ValueError`` naming the field, the state and the size of the
@@ -440,6 +333,154 @@ class PHS(AbstractPHS):
             if self.noise is not None:
                 check_rows("noise", self.noise_at(x), n, x, self.base_noise_dim)
         return self
+
+
+class PHS(AbstractExplicitPHS):
+    """A stochastic port-Hamiltonian system.
+
+    **Parameters**
+
+    - `hamiltonian`:
+      ``H: R^n -> R``, any JAX-traceable function (or Equinox module).
+    - `J`, `R`, `G`, `noise`:
+      Interconnection (skew), dissipation (symmetric PSD), input port
+      ``(n, m_u)`` and noise ``Σ`` ``(n, m)``: each an array, a callable
+      ``x -> array``, or a ``lineax`` linear operator (for large sparse
+      structure, e.g. [`sphnn.systems.agents_ring`][sphnn.systems.agents_ring]).
+    - `convention`:
+      How ``Σ dW`` is read: ``"ito"`` or ``"stratonovich"``.
+    - `structure_noise`, `control_noise`:
+      ``ε_S`` and ``ε_C`` of the drivers ``t + ε W`` (always Stratonovich).
+    - `correlation`:
+      ``C`` with ``d⟨W^k, W^l⟩ = C_kl dt`` over all Brownian columns in the
+      order ``[structure, controls, noise]``; identity by default.
+    - `control`:
+      Default input ``u(t, x)`` entering through ``G`` (e.g. a forcing),
+      used when a simulation is given no control of its own.
+    - `extra_drift`:
+      A drift term ``x -> a(x)`` outside the ``(J − R)∇H`` form, written in
+      the system's own convention. It appears when a system is converted
+      between Itô and Stratonovich (`to_ito`, `to_stratonovich`).
+    - `state_dim`:
+      Needed only when ``J`` is a callable.
+    - `parts`:
+      ``{name: (start, stop)}`` state slices of the subsystems of an
+      interconnection ([`sphnn.interconnect`][sphnn.interconnect.interconnect]); simulated
+      trajectories carry it as ``meta["parts"]`` for ``traj.part(name)``.
+    - `validate`:
+      Check the structure on construction (skipped under tracing): ``True``
+      at one probe state; an integer ``k`` at ``k`` states sampled around
+      the probe on the scales 0.3, 1, 3 and 10 (a ``J(x)`` that is skew only
+      near the probe is caught); an array ``(k, n)`` at those states (e.g.
+      visited states); ``False`` not at all.
+    """
+
+    hamiltonian: Callable
+    J: Matrix
+    R: Matrix
+    G: Matrix
+    noise: Matrix
+    convention: Convention = eqx.field(static=True)
+    structure_noise: float = eqx.field(static=True)
+    control_noise: float = eqx.field(static=True)
+    correlation: Array | None
+    control: Callable | None
+    extra_drift: Callable | None
+    state_dim: int = eqx.field(static=True)
+    input_dim: int = eqx.field(static=True)
+    base_noise_dim: int = eqx.field(static=True)
+    name: str = eqx.field(static=True)
+    params: tuple = eqx.field(static=True)
+    parts: tuple = eqx.field(static=True)  # ((name, (start, stop)), ...) of an interconnection
+
+    def __init__(
+        self,
+        hamiltonian: Callable,
+        J: Matrix,
+        R: Matrix = None,
+        G: Matrix = None,
+        noise: Matrix = None,
+        convention: Convention = "ito",
+        structure_noise: float = 0.0,
+        control_noise: float = 0.0,
+        correlation=None,
+        *,
+        control: Callable | None = None,
+        extra_drift: Callable | None = None,
+        state_dim: int | None = None,
+        name: str = "custom",
+        params: dict | None = None,
+        parts: Mapping[str, Sequence[int]] | tuple = (),  # {name: (start, stop)} or its items
+        validate: bool | int | ArrayLike = True,
+        probe: ArrayLike | None = None,
+    ):
+        if convention not in ("ito", "stratonovich"):
+            raise ValueError(
+                f"convention must be 'ito' or 'stratonovich', got {convention!r}"
+            )
+        if not callable(hamiltonian):
+            raise ValueError(
+                f"hamiltonian must be a callable x -> scalar, got {type(hamiltonian).__name__}"
+            )
+        self.hamiltonian = hamiltonian
+        self.J = to_field(J)
+        self.R = to_field(R)
+        self.G = to_field(G)
+        self.noise = to_field(noise)
+        self.convention = convention
+        self.structure_noise = float(structure_noise)
+        self.control_noise = float(control_noise)
+        self.control = control
+        self.extra_drift = extra_drift
+        self.name = name
+        self.params = tuple(sorted((params or {}).items()))
+        self.parts = tuple((str(k), (int(a), int(b))) for k, (a, b) in dict(parts).items())
+
+        if is_constant(self.J):
+            shape = operator_shape(self.J)
+            if len(shape) != 2 or shape[0] != shape[1]:
+                raise ValueError(f"J must be a square (n, n) matrix, got shape {shape}")
+            n = shape[0]
+            if state_dim is not None and state_dim != n:
+                raise ValueError(f"state_dim={state_dim} but J has shape {shape}")
+        elif state_dim is None:
+            if probe is None:
+                raise ValueError("J is a callable: pass state_dim (or a probe state)")
+            n = int(jnp.shape(probe)[0])
+        else:
+            n = int(state_dim)
+        self.state_dim = n
+        x = probe_state(n) if probe is None else jnp.asarray(probe, dtype=float)
+
+        self.input_dim = column_count("G", evaluate(self.G, x), n)
+        self.base_noise_dim = column_count("noise", evaluate(self.noise, x), n)
+
+        M = self.noise_dim
+        if correlation is None:
+            self.correlation = None
+        else:
+            C = jnp.asarray(correlation, dtype=float)
+            if C.shape != (M, M):
+                raise ValueError(
+                    f"correlation must be ({M}, {M}) over the Brownian columns "
+                    f"[structure, controls, noise], got shape {C.shape}"
+                )
+            check_correlation(C)
+            self.correlation = C
+
+        if not is_traced(x, self):
+            states = validation_states(validate, x, n)
+            if states is not None:
+                self.validate(states)
+
+
+def adopt(target: AbstractExplicitPHS, phs: AbstractExplicitPHS) -> None:
+    """Set every field of [`PHS`][sphnn.structure.PHS] on ``target`` from the
+    validated ``phs`` (call it in the ``__init__`` of a final fast-path class that
+    declares those fields): the fast paths compose the general form rather than
+    subclass it."""
+    for f in dataclasses.fields(PHS):
+        setattr(target, f.name, getattr(phs, f.name))
 
 
 # ---------------------------------------------------------------- checking

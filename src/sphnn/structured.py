@@ -8,8 +8,9 @@ state split ``x = (q, p)``, ``q ∈ R^{d_q}``, ``p ∈ R^{d_p}``::
     J = [[0, D], [−Dᵀ, 0]],   R = [[0, 0], [0, R_p]],   G = [0; G_p],   Σ = [0; Σ_p]
 
 (the port-Hamiltonian form of arXiv:2509.06674, eq. (49), with the
-canonical coupling of positions and momenta). [`SeparablePHS`][sphnn.structured.SeparablePHS] is a
-[`sphnn.PHS`][sphnn.PHS] — every field (``J``, ``R``, ``G``, ``noise``) is still a
+canonical coupling of positions and momenta). [`SeparablePHS`][sphnn.structured.SeparablePHS] is an
+explicit SPHS ([`AbstractExplicitPHS`][sphnn.structure.AbstractExplicitPHS]) with the fields of
+the [`sphnn.PHS`][sphnn.PHS] it builds — every field (``J``, ``R``, ``G``, ``noise``) is still a
 ``lineax`` operator and every public method returns the same numbers — whose hot
 methods (``grad_H``, ``structure_field``, ``declared_drift``, ``drift``,
 ``noise_increment``) work on the two halves directly::
@@ -31,13 +32,16 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
+from jaxtyping import Array
 
-from .structure import PHS
+from .structure import PHS, AbstractExplicitPHS, Convention, Matrix, adopt
 
 
-class SeparablePHS(PHS):
-    """A [`sphnn.PHS`][sphnn.PHS] with ``H = V(q) + T(p)`` and the block structure of
-    the module docstring (constant blocks, given as matrix-free maps).
+class SeparablePHS(AbstractExplicitPHS):
+    """An explicit SPHS with ``H = V(q) + T(p)`` and the block structure of
+    the module docstring (constant blocks, given as matrix-free maps). Final:
+    it composes the general form (it builds a [`sphnn.PHS`][sphnn.PHS] and takes
+    its validated fields) and overrides the hot methods.
 
     **Parameters**
 
@@ -61,6 +65,25 @@ class SeparablePHS(PHS):
       Passed to [`sphnn.PHS`][sphnn.PHS] (``name``, ``params``, ``validate``, ...).
     """
 
+    # the fields of sphnn.PHS (taken from the one built in __init__)
+    hamiltonian: Callable
+    J: Matrix
+    R: Matrix
+    G: Matrix
+    noise: Matrix
+    convention: Convention = eqx.field(static=True)
+    structure_noise: float = eqx.field(static=True)
+    control_noise: float = eqx.field(static=True)
+    correlation: Array | None
+    control: Callable | None
+    extra_drift: Callable | None
+    state_dim: int = eqx.field(static=True)
+    input_dim: int = eqx.field(static=True)
+    base_noise_dim: int = eqx.field(static=True)
+    name: str = eqx.field(static=True)
+    params: tuple = eqx.field(static=True)
+    parts: tuple = eqx.field(static=True)
+    # the fast path's own
     V: Callable
     T: Callable
     D_mv: Callable
@@ -114,7 +137,7 @@ class SeparablePHS(PHS):
             lift(G_p), jax.ShapeDtypeStruct((int(input_dim),), dtype))
         S = None if noise_p is None else lx.FunctionLinearOperator(
             lift(noise_p), jax.ShapeDtypeStruct((int(noise_dim),), dtype))
-        super().__init__(_SeparableH(V, T, dq), J, R=R, G=G, noise=S, **kwargs)
+        adopt(self, PHS(_SeparableH(V, T, dq), J, R=R, G=G, noise=S, **kwargs))
 
     # ------------------------------------------------------------ fast path
     def _split(self, x):
@@ -188,7 +211,7 @@ class SeparablePHS(PHS):
         w = self.noisep_mv(dW)
         return jnp.zeros((self.d_q + self.d_p,), w.dtype).at[self.d_q :].set(w)
 
-    def noise_free(self) -> SeparablePHS | PHS:
+    def noise_free(self) -> AbstractExplicitPHS:
         """The ODE of the drift, still on the fast path (additive noise carries
         no Itô correction)."""
         if not self._plain():

@@ -8,7 +8,8 @@
 Applied as written — four composite operators, each slicing the state into
 its parts and joining the results — a drift evaluation makes one pass over
 memory per operator and per join. [`NetworkPHS`][sphnn.structured_network.NetworkPHS] is the same
-[`sphnn.PHS`][sphnn.PHS] (every field and public method unchanged) whose hot
+explicit SPHS ([`AbstractExplicitPHS`][sphnn.structure.AbstractExplicitPHS]) with the fields of
+the composite [`sphnn.PHS`][sphnn.PHS] (every field and public method unchanged) whose hot
 methods (``grad_H``, ``structure_field``, ``declared_drift``, ``drift``,
 ``euler_step``, ``noise_increment``) work group by group on the parts'
 stacked states ``X_g`` (``count × n_g``)::
@@ -32,6 +33,8 @@ other case (and any call the fast path does not cover) falls back to
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -39,7 +42,7 @@ import numpy as np
 from jaxtyping import Array
 
 from .operators import is_constant
-from .structure import PHS
+from .structure import PHS, AbstractExplicitPHS, Convention, Matrix, adopt
 
 #: Bands (distinct cyclic offsets) up to which a coupling block is applied by shifts.
 MAX_BANDS = 8
@@ -158,22 +161,36 @@ def qualifies(net) -> bool:
     return True
 
 
-class NetworkPHS(PHS):
-    """A composite [`sphnn.PHS`][sphnn.PHS] of [`sphnn.interconnect`][sphnn.interconnect] with the
+class NetworkPHS(AbstractExplicitPHS):
+    """The composite [`sphnn.PHS`][sphnn.PHS] of [`sphnn.interconnect`][sphnn.interconnect] with the
     fused hot methods of the module docstring (same numbers up to the order
-    of float additions)."""
+    of float additions). Final: it takes the composite's fields (composition,
+    not a subclass of ``PHS``)."""
 
+    # the fields of sphnn.PHS (taken from the composite)
+    hamiltonian: Callable
+    J: Matrix
+    R: Matrix
+    G: Matrix
+    noise: Matrix
+    convention: Convention = eqx.field(static=True)
+    structure_noise: float = eqx.field(static=True)
+    control_noise: float = eqx.field(static=True)
+    correlation: Array | None
+    control: Callable | None
+    extra_drift: Callable | None
+    state_dim: int = eqx.field(static=True)
+    input_dim: int = eqx.field(static=True)
+    base_noise_dim: int = eqx.field(static=True)
+    name: str = eqx.field(static=True)
+    params: tuple = eqx.field(static=True)
+    parts: tuple = eqx.field(static=True)
+    # the fast path's own
     net: eqx.Module
     blocks: tuple  # per group a: ((b, _Block), ...) with L_ab ≠ 0
 
-    def __init__(self, phs: PHS, net):
-        fields = dict(
-            hamiltonian=phs.hamiltonian, J=phs.J, R=phs.R, G=phs.G, noise=phs.noise,
-            convention=phs.convention, structure_noise=phs.structure_noise,
-            control_noise=phs.control_noise, correlation=phs.correlation,
-            control=phs.control, extra_drift=phs.extra_drift, state_dim=phs.state_dim,
-            name=phs.name, params=dict(phs.params), parts=phs.parts, validate=False)
-        super().__init__(**fields)
+    def __init__(self, phs: AbstractExplicitPHS, net):
+        adopt(self, phs)
         self.net = net
         kr, kc, kv = _coo(net.K)
         dr, dc, dv = _coo(net.D)
@@ -304,7 +321,7 @@ class NetworkPHS(PHS):
         return self._join([jnp.zeros_like(Xg) if ng is None else ng
                            for Xg, ng in zip(X, self._noise(dW), strict=True)])
 
-    def noise_free(self) -> PHS:
+    def noise_free(self) -> AbstractExplicitPHS:
         """The ODE of the drift, still on the fast path (constant Σ: no Itô correction)."""
         base = super().noise_free()
         if not self._plain():
@@ -312,7 +329,7 @@ class NetworkPHS(PHS):
         return NetworkPHS(base, self.net)
 
 
-def structured(phs: PHS, net, block_noise: bool = True) -> PHS:
+def structured(phs: PHS, net, block_noise: bool = True) -> AbstractExplicitPHS:
     """``phs`` on the fast path when [`qualifies`][sphnn.structured_network.qualifies] holds and its
     noise is the parts' own, block-diagonal (``block_noise``), else ``phs`` itself."""
     if not (block_noise and qualifies(net)) or phs.structure_noise or phs.control_noise:

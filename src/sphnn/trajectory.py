@@ -37,11 +37,13 @@ class Trajectory(eqx.Module):
       name -> ``[start, stop)`` state slice) for interconnected systems.
     """
 
-    t: Float[Array, " T"]
-    x: Float[Array, "P T n"]
-    u: Float[Array, "P T m"] | None = None
-    y: Float[Array, "P T m"] | None = None
-    dW: Float[Array, "P Tm1 M"] | None = None
+    # NumPy arrays too (a loaded file's stay on the host); the shapes, listed above,
+    # are checked by __check_init__ with errors that name the field.
+    t: Float[Array | np.ndarray, "..."]
+    x: Float[Array | np.ndarray, "..."]
+    u: Float[Array | np.ndarray, "..."] | None = None
+    y: Float[Array | np.ndarray, "..."] | None = None
+    dW: Float[Array | np.ndarray, "..."] | None = None
     balance: dict | None = None
     meta: dict = eqx.field(default_factory=dict)
 

@@ -104,7 +104,7 @@ def _sample_region(region, n_states, key, dtype):
     if low.shape != high.shape or low.ndim != 1 or not bool(jnp.all(high > low)):
         raise ValueError("region must be (low, high), two (n,) arrays with high > low")
     u = jax.random.uniform(key, (n_states, low.shape[0]), dtype)
-    return low + (high - low) * u
+    return low[None] + (high - low)[None] * u
 
 
 def lyapunov_check(closed, V: Callable | None = None, *, region=None, states=None,

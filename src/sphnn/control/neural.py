@@ -132,7 +132,7 @@ def train_gradient_field(ctrl: GradientFieldController, systems, region, *, key,
 
     @eqx.filter_jit
     def step(params, opt_state, k):
-        xs = low + (high - low) * jax.random.uniform(k, (batch, low.shape[0]))
+        xs = low[None] + (high - low)[None] * jax.random.uniform(k, (batch, low.shape[0]))
 
         def f(p):
             return decrease_loss(eqx.combine(p, static), systems, xs, c, margin, effort)

@@ -132,7 +132,7 @@ class ExpectedCost(eqx.Module):
         for system, inc in zip(self.systems, self.increments, strict=True):
             sol = solve(system, self.x0, self.t1, self.dt, control=ctrl, increments=inc,
                         save_every=self.save_every, keep_increments=False)
-            z = sol.x - self.x_star
+            z = sol.x - self.x_star[None, None]  # (P, T, n) about the target
             run = jnp.einsum("ptn,nk,ptk->pt", z, self.Q, z)
             run = run + jnp.einsum("ptm,mk,ptk->pt", sol.u, self.R, sol.u)
             if self.penalty is not None:
@@ -211,9 +211,11 @@ def tune_cmaes(cost: Callable, ctrl, where: Callable, *, key, generations: int =
     hist["evaluations"].append(1)
     for g in range(int(generations)):
         k_ask, k_tell = jax.random.split(jax.random.fold_in(key, g + 1))
-        pop, state = strategy.ask(k_ask, state, params)
+        with jax.numpy_rank_promotion("allow"):  # evosax broadcasts (n,) against (pop, n)
+            pop, state = strategy.ask(k_ask, state, params)
         fit = evaluate(pop)
-        state, _ = strategy.tell(k_tell, pop, fit, state, params)
+        with jax.numpy_rank_promotion("allow"):
+            state, _ = strategy.tell(k_tell, pop, fit, state, params)
         fit_np = np.asarray(fit)
         i = int(np.argmin(fit_np))
         if fit_np[i] < best_f:

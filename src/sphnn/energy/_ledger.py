@@ -140,7 +140,7 @@ def _martingale(system, t, x, u, dW):
 
 @eqx.filter_jit
 def _left_point(system, t, x, u, dW):
-    dt = jnp.diff(t)
+    dt = jnp.diff(t)[None, :]  # (1, T−1): the same step on every path
 
     def one(tk, xk, uk, dwk):
         e = system.grad_H(xk)

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import jax
+import numpy as np
 
 from .settings import Settings
 
@@ -62,7 +63,7 @@ class Claim:
     claim: str
     paper: str
     measured: str
-    holds: bool | None  # None: not decidable from this run
+    holds: bool | np.bool_ | None  # None: not decidable from this run; stored as a bool
     note: str = ""
 
     def __post_init__(self):

@@ -8,14 +8,20 @@ with known linear springs into rings and chains
 ([`sphnn.nn.spring_network`][sphnn.nn.spring_network]) of N = 8, 100 and 10⁴ parts that were never
 seen, and compared with the true networks: the true networks are linear with additive noise, so
 their law is the exact Gaussian (OU) law of [`sphnn.moments`][sphnn.moments]; the learned composites
-(an MLP potential) are simulated by Monte Carlo.
+are simulated by Monte Carlo. The part model is ``MechanicalEnergy`` (learned mass and
+stiffness, started at 0.5 away from the true 1) with, by default, no MLP correction
+(``correction="none"``): with one, its sampling error (a force offset of about σ/√T of
+the data) is larger than the Monte Carlo error the ring's mean is judged by
+(docs/compositional.md).
 
 Also: one weight-tied part fitted on a whole ring's trajectories
 ([`sphnn.nn.NetworkModel`][sphnn.nn.NetworkModel], N = 8), monolithic baselines (a
 ``StochasticPHNN`` with learned skew ``J`` and an ``MLPField`` of the whole
-N = 100 state, trained on the N = 100 ring's own data for the same wall time
-as the part's fit, with the part's batch size), and the passivity of a
-composite of coisotropic learned parts (``check_passivity(kind="msp")``).
+N = 100 state, trained on the N = 100 ring's own data for a declared number
+of optimiser steps each, with the part's batch size: steps chosen so that
+they train at least as long as the part's fit, their times recorded, no
+compared number depending on them), and the passivity of a composite of
+coisotropic learned parts (``check_passivity(kind="msp")``).
 
 Anchor: Neary & Topcu, "Compositional learning of dynamical system models
 using port-Hamiltonian neural networks" (L4DC 2023): deterministic pHNN parts
@@ -28,6 +34,8 @@ passivity of the composite holds by construction.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
+from statistics import NormalDist
 
 import jax
 import jax.numpy as jnp
@@ -39,6 +47,50 @@ from ..moments import gaussian_moments, quadratic_expectation
 from ..simulate import simulate
 from ..structure import PHS, canonical_J
 from .base import Claim, Context, Result
+from .settings import Settings
+
+
+@dataclass(frozen=True)
+class CompositionalSettings(Settings):
+    """The settings of the compositional experiment: the defaults are the quick profile.
+
+    ``steps_phnn`` and ``steps_mlp`` are the monolithic baselines' optimiser
+    steps: a step budget (reproducible from this configuration), chosen so
+    that on the development machine (2 CPU cores) each baseline trains at
+    least as long as the part's fit (the measured times are in the metrics,
+    ``timings_s``). ``start_mass``/``start_stiffness`` start the part model's
+    ``M_θ``/``K_θ`` away from the truth (1, 1); ``correction`` is the
+    ``MechanicalEnergy`` correction of the part model."""
+
+    n_traj: int = 128
+    t1: float = 20.0
+    dt_data: float = 0.02
+    steps: int = 1500
+    width: int = 16
+    batch: int = 512
+    start_mass: float = 0.5
+    start_stiffness: float = 0.5
+    correction: str = "none"
+    paths: int = 4000
+    T: float = 5.0
+    dt: float = 0.01
+    mid_N: int = 100
+    big_N: int = 10_000
+    net_N: int = 8
+    net_traj: int = 16
+    net_steps: int = 600
+    steps_phnn: int = 50
+    steps_mlp: int = 3000
+    confidence: float = 0.99
+
+    @classmethod
+    def full(cls):
+        """The paper-sized profile."""
+        return cls(n_traj=256, t1=40.0, steps=4000, width=32, batch=1024, paths=20000, T=10.0,
+                   dt=0.005, net_traj=64, net_steps=2000, steps_phnn=200, steps_mlp=12000)
+
+
+SETTINGS = CompositionalSettings
 
 
 def oscillator(k: float = 1.0, m: float = 1.0, c: float = 0.3, sigma: float = 0.3, *,
@@ -67,7 +119,7 @@ def network_initial(N: int, topology: str = "ring", stretch: float = 0.2):
     return jnp.asarray(np.concatenate([parts, springs]))
 
 
-def _part_model(width, key, *, coisotropic=False):
+def _part_model(width, key, *, coisotropic=False, start=(0.5, 0.5), correction="none"):
     opts = dict(R_mask=[[0, 0], [0, 1]])
     if coisotropic:
         # ε of the projection ĝĝᵀ = ∇H∇Hᵀ/(‖∇H‖² + ε): 1e-12 leaves cosines ~1e-7 near
@@ -75,27 +127,24 @@ def _part_model(width, key, *, coisotropic=False):
         opts.update(coisotropic=True, diffusion="full", noise_dim=1, init_noise=0.3, eps=1e-24)
         return nn.PortedPHNN(2, width=width, hamiltonian=nn.Separable("quadratic"), key=key,
                              **opts)
-    # quadratic energy with learned mass and stiffness plus an MLP correction: a plain tanh-MLP
-    # potential imitates ½kq² with force errors of a few % that bias the composite's mean
+    # quadratic energy with learned mass and stiffness (a plain tanh-MLP potential imitates ½kq²
+    # with force errors of a few % that bias the composite's mean), an MLP correction only with
+    # correction="mlp"; M_θ, K_θ start away from the truth (M = K = 1)
     return nn.PortedPHNN(2, width=width, energy="mechanical", key=key,
+                         energy_options=dict(mass=start[0], stiffness=start[1],
+                                             correction=correction),
                          noise_mask=[[0, 0], [0, 1]], **opts)
 
 
 def _fit(model, data, steps, batch, seed, lam=1.0):
+    """``steps`` Adam steps (cosine decay); use ``.last_model``, the end of the schedule: the
+    best-validation iterate (10 % of the trajectories held out) is chosen by noise (from step
+    450 on the validation losses agree to 5e-6 of 0.091) and stops the damping short (quick
+    data: c = 0.318 there, 0.304 at the end; the truth 0.3)."""
     train, val = data.split((0.9, 0.1), seed=seed)
     return nn.fit(model, train, nn.transition_loss(lam), val_data=val, steps=steps,
                   batch_size=batch, lr=3e-3, eval_every=max(1, steps // 10), seed=seed,
                   progress=False)
-
-
-def _fit_for(model, data, seconds, batch, seed, *, lam, max_steps):
-    """Train for about ``seconds`` of wall time: the steps that fit in it at the
-    per-step time of a 20-step probe (after its compile), at most ``max_steps``."""
-    probe = nn.fit(model, data, nn.transition_loss(lam), steps=20, batch_size=batch, lr=3e-3,
-                   eval_every=10, seed=seed, progress=False)
-    per_step = max(1e-6, (probe.history["time"][1] - probe.history["time"][0]) / 10)
-    steps = int(min(max_steps, max(20, seconds / per_step)))
-    return _fit(model, data, steps, batch, seed, lam=lam), steps, per_step
 
 
 def _moments_mc(x):
@@ -120,6 +169,7 @@ def _law(system, true_system, x0, T, dt, paths, key, save_every):
         z = np.abs(mean[1:] - ms[1:]) / se[1:]
         out[name] = dict(cov_rel=float(np.linalg.norm(cov - Ps[-1]) / np.linalg.norm(Ps[-1])),
                          z_mean_max=float(z.max()), z_mean_T_max=float(z[-1].max()),
+                         mean_err_max=float(np.abs(mean[1:] - ms[1:]).max()), n_z=int(z.size),
                          cov=cov, mean=mean, x=x)
     H_true = np.asarray(jax.vmap(jax.vmap(true_system.hamiltonian))(ref.x)).mean(0)
     # H_θ is defined up to a constant: gauge it to H_θ(0) = 0 as the true H
@@ -151,21 +201,12 @@ def _diffusion_error(model_diff, true_sys, states):
 def run(ctx: Context) -> Result:
     cpu0 = time.process_time()  # user + sys of every thread: the "minutes on 2 cores" figure
     k, m, c, sigma, kappa = 1.0, 1.0, 0.3, 0.3, 0.5
-    n_traj = ctx.setting("n_traj", 128, 256)
-    t1 = ctx.setting("t1", 20.0, 40.0)
-    dt_data = ctx.setting("dt_data", 0.02, 0.02)
-    steps = ctx.setting("steps", 1500, 4000)
-    width = ctx.setting("width", 16, 32)
-    batch = ctx.setting("batch", 512, 1024)
-    paths = ctx.setting("paths", 4000, 20000)
-    T = ctx.setting("T", 5.0, 10.0)
-    dt = ctx.setting("dt", 0.01, 0.005)
-    mid_N = ctx.setting("mid_N", 100, 100)
-    big_N = ctx.setting("big_N", 10_000, 10_000)
-    net_N = ctx.setting("net_N", 8, 8)
-    net_traj = ctx.setting("net_traj", 16, 64)
-    net_steps = ctx.setting("net_steps", 600, 2000)
-    base_steps = ctx.setting("base_steps", 20_000, 50_000)  # at most; they train for a time
+    s = CompositionalSettings.of(ctx)
+    n_traj, t1, dt_data, steps, width, batch = (s.n_traj, s.t1, s.dt_data, s.steps, s.width,
+                                                s.batch)
+    paths, T, dt, mid_N, big_N = s.paths, s.T, s.dt, s.mid_N, s.big_N
+    net_N, net_traj, net_steps = s.net_N, s.net_traj, s.net_steps
+    base_steps = {"monolithic pHNN": s.steps_phnn, "monolithic MLP": s.steps_mlp}
     excitation = nn.Multisine(rms=1.0, f_min=0.02, f_max=0.5, n_freq=16)
     save_every = max(1, round(0.1 / dt))
     sub = max(1, round(dt_data / 0.01))  # simulation step 0.01 for the data
@@ -178,15 +219,22 @@ def run(ctx: Context) -> Result:
                        substeps=sub, scheme="heun", x0=nn.uniform(-1.0, 1.0))
     timings["part_data_s"] = time.perf_counter() - start
     start = time.perf_counter()
-    fitted = _fit(_part_model(width, ctx.key(1)), data, steps, batch, ctx.seed)
+    part_opts = dict(start=(s.start_mass, s.start_stiffness), correction=s.correction)
+    fitted = _fit(_part_model(width, ctx.key(1), **part_opts), data, steps, batch, ctx.seed)
     timings["part_fit_s"] = time.perf_counter() - start
-    part = fitted.model
+    part = fitted.last_model
     learned = part.as_system()
     c_hat = float(learned.R[1, 1])
     sigma_hat = float(learned.noise[1, 1])
     grid = jnp.stack(jnp.meshgrid(jnp.linspace(-1.5, 1.5, 7), jnp.linspace(-1.5, 1.5, 7)),
                      -1).reshape(-1, 2)
     part_err = _drift_error(lambda t, x: part.drift(t, x, jnp.zeros(1)), true_part, grid)
+    energy_net = part.core.H_net
+    k_hat = float(energy_net.stiffness()[0, 0])
+    m_hat = float(1.0 / energy_net.inverse_mass()[0, 0])
+    qs = jnp.linspace(-1.5, 1.5, 13)
+    force = jax.vmap(jax.grad(lambda q: energy_net.potential(q[None])))(qs)
+    force_err = float(jnp.max(jnp.abs(force - k * qs)))  # max |V′_θ(q) − kq| on [−1.5, 1.5]
 
     # 2. rings and chains of 8 learned parts vs the exact law of the true network
     laws, figs = {}, []
@@ -196,6 +244,8 @@ def run(ctx: Context) -> Result:
         x0 = network_initial(8, topo)
         laws[topo] = _law(sys_hat, sys_true, x0, T, dt, paths, ctx.key(2), save_every)
     t, ms, Ps, ring, energy = laws["ring"]
+    n_z = ring["learned"]["n_z"]  # states × saved times after t = 0
+    z_bound = NormalDist().inv_cdf(1 - (1 - s.confidence) / (2 * n_z))
 
     # 3. N = 10⁴ learned ring: matrix-free, Σ Q_n conserved
     start = time.perf_counter()
@@ -219,14 +269,15 @@ def run(ctx: Context) -> Result:
                            scheme="heun",
                            x0=nn.uniform(jnp.asarray(lo), -jnp.asarray(lo)))
     start = time.perf_counter()
-    tied = _fit(nn.NetworkModel(_part_model(width, ctx.key(5)), net_N, stiffness=kappa),
+    tied = _fit(nn.NetworkModel(_part_model(width, ctx.key(5), **part_opts), net_N,
+                                stiffness=kappa),
                 net_data, net_steps, max(64, batch // 8), ctx.seed)
     timings["tied_fit_s"] = time.perf_counter() - start
-    tied_part = tied.model.part.as_system()
+    tied_part = tied.last_model.part.as_system()
 
     # 5. monolithic baselines on the N = 100 ring's own data: as many trajectories, of the same
     #    duration and sampling, as the tied fit (each 100× the part-time of a single-part one),
-    #    trained for the wall time of the part's fit, batch as the part's
+    #    trained for a declared number of steps each (CompositionalSettings), batch as the part's
     ringN = nn.spring_network(true_part, mid_N, stiffness=kappa)
     nN = ringN.state_dim
     loN = np.concatenate([np.tile([-1.0, -1.0], mid_N), np.full(mid_N, -0.5)])
@@ -240,15 +291,15 @@ def run(ctx: Context) -> Result:
         "monolithic pHNN": nn.StochasticPHNN(nN, width=width, J="learned", key=ctx.key(8)),
         "monolithic MLP": nn.MLPField(nN, width=width, key=ctx.key(9)),
     }
-    base_fit, base_time, base_steps_done = {}, {}, {}
+    base_fit, base_time = {}, {}
     for name, model in baselines.items():
         start = time.perf_counter()
-        # drift only (λ = 0): the covariance term of a 300 × 300 Σ costs B·n³ per step
-        res, base_steps_done[name], _ = _fit_for(model, dataN, timings["part_fit_s"], batch,
-                                                 ctx.seed, lam=0.0, max_steps=base_steps)
-        base_fit[name] = res.model
+        # drift only (λ = 0): the covariance term of a 300 × 300 Σ costs B·n³ per step;
+        # a declared step budget, not a time budget: the run is reproducible from its config
+        res = _fit(model, dataN, base_steps[name], batch, ctx.seed, lam=0.0)
+        base_fit[name] = res.last_model
         base_time[name] = res.train_time
-        timings[f"{name} (probe + fit)"] = time.perf_counter() - start
+        timings[f"{name} fit"] = time.perf_counter() - start
     composed = nn.spring_network(learned, mid_N, stiffness=kappa)
     composed_tied = nn.spring_network(tied_part, mid_N, stiffness=kappa)
     errs = {
@@ -270,7 +321,7 @@ def run(ctx: Context) -> Result:
     co_data = nn.generate(co_part, max(16, n_traj // 4), t1, dt_data, key=ctx.key(10),
                           excitation=excitation, substeps=sub, scheme="heun")
     co_model = _fit(_part_model(width, ctx.key(11), coisotropic=True), co_data,
-                    max(150, steps // 10), batch, ctx.seed).model
+                    max(150, steps // 10), batch, ctx.seed).last_model
     co_ring = nn.spring_network(co_model.as_system(), 8, stiffness=kappa, damping=0.1)
     co_traj = simulate(co_ring, network_initial(8), 2.0, dt, key=ctx.key(12), n_paths=256,
                        scheme="heun", save_every=10)
@@ -314,15 +365,19 @@ def run(ctx: Context) -> Result:
               f"paths: {ring['true_mc']['cov_rel']:.3f})", ring["learned"]["cov_rel"] < 0.10,
               f"{paths} Heun paths, dt = {dt:g}"),
         Claim("ring of 8 learned parts: mean", "within Monte Carlo error",
-              f"max |z| over states and times {ring['learned']['z_mean_max']:.2f} "
-              f"(true ring's MC: {ring['true_mc']['z_mean_max']:.2f})",
-              ring["learned"]["z_mean_max"] < 4.5, "|z| < 4.5 over all states and saved times"),
+              f"max |z| over {n_z} (state, time) pairs {ring['learned']['z_mean_max']:.2f} "
+              f"(the true ring's own MC, same criterion: {ring['true_mc']['z_mean_max']:.2f}, "
+              f"{'within' if ring['true_mc']['z_mean_max'] < z_bound else 'outside'})",
+              ring["learned"]["z_mean_max"] < z_bound,
+              f"max |z| < {z_bound:.2f}: the Bonferroni-corrected two-sided "
+              f"{100 * s.confidence:g} % bound for {n_z} comparisons; z = (MC mean − exact OU "
+              f"mean) / MC s.e."),
         Claim("chain of 8 learned parts: covariance at T", "within 10 % relative (Frobenius)",
               f"{rc['learned']['cov_rel']:.3f} (MC floor {rc['true_mc']['cov_rel']:.3f})",
               rc["learned"]["cov_rel"] < 0.10),
         Claim(f"ring of {big_N} learned parts simulates matrix-free", "no n × n array",
-              f"J, R, Σ are {', '.join(big_ops)}; 8 paths over t ∈ [0, 1] in "
-              f"{timings['big_N_s']:.1f} s",
+              f"J, R, Σ are {', '.join(big_ops)}; 8 paths over t ∈ [0, 1] (time: "
+              f"metrics timings_s.big_N_s)",
               all(o != "ArrayImpl" for o in big_ops)),
         Claim(f"ring of {big_N}: conserves Σ Q_n as the true ring does", "conserved on every path",
               f"max drift {big_cons:.2e} (N = {big_N}), {ring_cons:.2e} (N = 8)",
@@ -333,21 +388,26 @@ def run(ctx: Context) -> Result:
               f", best monolithic: {best_name} {best_base:.3f})", ratio <= 0.5,
               f"relative RMS drift error on held-out ring states; monolithic data: {net_traj} "
               f"ring-{mid_N} trajectories over [0, {t1:g}] ({net_traj * mid_N / n_traj:.0f}× the "
-              f"part-time of the {n_traj} single-part ones); training wall time "
-              f"{timings['part_fit_s']:.0f} s each, as the part's fit (pHNN "
-              f"{base_steps_done['monolithic pHNN']}, MLP {base_steps_done['monolithic MLP']} "
-              f"steps of batch {batch})"),
+              f"part-time of the {n_traj} single-part ones); a step budget: pHNN "
+              f"{base_steps['monolithic pHNN']}, MLP {base_steps['monolithic MLP']} steps of "
+              f"batch {batch} (part: {steps}), chosen so that each trains at least as long as "
+              f"the part's fit (the times of this run: metrics timings_s)"),
         Claim("composite of coisotropic learned parts is mean-square passive",
               "passive by construction", f"check_passivity(kind='msp'): {msp.holds} "
               f"(additive-noise composite: {msp_add.holds}, it injects ½σ²)", msp.holds is True),
     ]
     metrics = {
         "part": {"c_true": c, "c_learned": c_hat, "sigma_true": sigma, "sigma_learned": sigma_hat,
-                 "drift_rel_error": part_err, "n_params": part.n_params()},
+                 "drift_rel_error": part_err, "n_params": part.n_params(),
+                 "k_learned": k_hat, "m_learned": m_hat, "start": [s.start_mass, s.start_stiffness],
+                 "correction": s.correction, "force_error": force_err},
         "ring8": {k2: v for k2, v in ring["learned"].items() if k2 in ("cov_rel", "z_mean_max",
                                                                         "z_mean_T_max")},
         "ring8_true_mc": {k2: v for k2, v in ring["true_mc"].items()
                           if k2 in ("cov_rel", "z_mean_max", "z_mean_T_max")},
+        "ring8_z_bound": {"bound": z_bound, "comparisons": n_z, "confidence": s.confidence,
+                          "max_abs_mean_error": ring["learned"]["mean_err_max"],
+                          "true_mc_max_abs_mean_error": ring["true_mc"]["mean_err_max"]},
         "chain8": {k2: v for k2, v in rc["learned"].items() if k2 in ("cov_rel", "z_mean_max")},
         "ring8_energy_T": {"exact": float(energy["H_exact"][-1]),
                            "learned": float(energy["H_learned"][-1])},
@@ -363,9 +423,13 @@ def run(ctx: Context) -> Result:
                           "failed": [k2 for k2, v in msp.conditions.items() if v is False],
                           "additive_failed": [k2 for k2, v in msp_add.conditions.items()
                                               if v is False]},
+        # timing fields (timings_s, cpu_time_s): measured, no claim depends on them
         "timings_s": {**{k2: round(v, 2) for k2, v in timings.items()},
-                      **{f"fit {k2}": round(v, 2) for k2, v in base_time.items()}},
-        "monolithic_steps": base_steps_done,
+                      **{f"fit {k2}": round(v, 2) for k2, v in base_time.items()},
+                      "baseline_fit_over_part_fit": {
+                          k2: round(timings[f"{k2} fit"] / timings["part_fit_s"], 2)
+                          for k2 in base_time}},
+        "monolithic_steps": base_steps,
         "cpu_time_s": round(time.process_time() - cpu0, 1),
         "n_params": {"part": part.n_params(),
                      **{k2: mdl.n_params() for k2, mdl in base_fit.items()}},
@@ -375,6 +439,8 @@ def run(ctx: Context) -> Result:
               "width": width, "batch": batch, "paths": paths, "T": T, "dt": dt, "mid_N": mid_N,
               "big_N": big_N, "net_N": net_N, "net_traj": net_traj, "net_steps": net_steps,
               "base_steps": base_steps, "loss": "transition(λ=1)", "scheme": "heun",
+              "start_mass": s.start_mass, "start_stiffness": s.start_stiffness,
+              "correction": s.correction,
               "state8": n8}
     summary = (f"One noisy damped oscillator with a force port (k={k}, c={c}, σ={sigma}) learned "
                f"as a PortedPHNN from {n_traj} multisine-excited trajectories, composed with "

@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import equinox as eqx
 import jax
@@ -37,16 +38,60 @@ from ..control.sampled import sampling_energy
 from ..simulate import simulate
 from ..solve import solve
 from .base import Claim, Context, Result
+from .settings import Settings
 
 CONTROLLER_LABELS = {"lqr": "LQR (K, no μ)", "lqr_mu": "LQR + μ", "nn": "neural gradient field",
                      "cmaes": "CMA-ES-tuned"}
 
 
-def _mass_spring(ctx: Context):
+@dataclass(frozen=True)
+class ControlSettings(Settings):
+    """The settings of the control experiment; the defaults are the quick profile.
+
+    ``ms_*``: the damping-injection check on the noisy mass-spring; the rest: the
+    ball-and-beam study (noise levels ``sigmas``, ``paths`` evaluation paths on
+    ``[0, t1]`` with step ``dt``, ``generations`` of CMA-ES, ``nn_steps`` steps
+    of the neural controller's training, the ``controllers`` compared)."""
+
+    ms_paths: int = 2000
+    ms_dt: float = 0.005
+    sigmas: tuple[float, ...] = (0.0, 0.003, 0.006, 0.01)
+    paths: int = 1000
+    t1: float = 10.0
+    dt: float = 0.01
+    generations: int = 40
+    nn_steps: int = 150
+    controllers: tuple[str, ...] = ("lqr", "lqr_mu", "nn", "cmaes")
+
+    def __post_init__(self):
+        unknown = [c for c in self.controllers if c not in CONTROLLER_LABELS]
+        if unknown or not self.controllers:
+            raise ValueError(f"--set controllers: expected some of {list(CONTROLLER_LABELS)}, "
+                             f"got {list(self.controllers)}")
+        if not self.sigmas or min(self.sigmas) < 0:
+            raise ValueError(f"--set sigmas: expected noise levels ≥ 0, got {list(self.sigmas)}")
+        for name in ("ms_paths", "paths", "generations", "nn_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--set {name}: expected ≥ 1, got {getattr(self, name)}")
+        for name in ("ms_dt", "t1", "dt"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"--set {name}: expected > 0, got {getattr(self, name)}")
+
+    @classmethod
+    def full(cls):
+        """The paper-sized profile."""
+        return cls(ms_paths=10000, ms_dt=0.002, sigmas=(0.0, 0.0025, 0.005, 0.0075, 0.01),
+                   paths=4000, dt=0.005, generations=60, nn_steps=600)
+
+
+SETTINGS = ControlSettings
+
+
+def _mass_spring(ctx: Context, cfg: ControlSettings):
     c0, k, sigma = 0.1, 0.4, 0.3
     gamma = c0 + k
-    paths = ctx.setting("ms_paths", 2000, 10000)
-    dt = ctx.setting("ms_dt", 0.005, 0.002)
+    paths = cfg.ms_paths
+    dt = cfg.ms_dt
     system = systems.mass_spring(c=c0, sigma=sigma)
     ctrl = damping_injection(system, k)
     closed = closed_loop(system, ctrl)
@@ -115,18 +160,14 @@ def _sampled_data(ctx: Context):
 
 
 def run(ctx: Context) -> Result:
-    sigmas = [float(s) for s in ctx.setting("sigmas", [0.0, 0.003, 0.006, 0.01],
-                                            [0.0, 0.0025, 0.005, 0.0075, 0.01])]
-    paths = ctx.setting("paths", 1000, 4000)
-    t1 = ctx.setting("t1", 10.0, 10.0)
-    dt = ctx.setting("dt", 0.01, 0.005)
-    generations = ctx.setting("generations", 40, 60)
-    nn_steps = ctx.setting("nn_steps", 150, 600)
-    controllers = list(ctx.setting("controllers", ["lqr", "lqr_mu", "nn", "cmaes"],
-                                   ["lqr", "lqr_mu", "nn", "cmaes"]))
+    cfg = ControlSettings.of(ctx)
+    sigmas = [float(v) for v in cfg.sigmas]
+    paths, t1, dt = cfg.paths, cfg.t1, cfg.dt
+    generations, nn_steps = cfg.generations, cfg.nn_steps
+    controllers = list(cfg.controllers)
     spread = 0.3
     figs = []
-    ms, fig = _mass_spring(ctx)
+    ms, fig = _mass_spring(ctx, cfg)
     figs.append(fig)
     refused, refusal_text = _matching_refusal()
     sampled, fig = _sampled_data(ctx)
@@ -200,7 +241,7 @@ def run(ctx: Context) -> Result:
               "E[H] decreases to a level set by the noise (§6: Itô analysis)",
               f"MC {ms['EH_mc']:.5f} ± {ms['EH_se']:.5f} vs Lyapunov equation "
               f"{ms['EH_exact']:.5f} (z = {ms['z']:.2f})", abs(ms["z"]) < 3.5,
-              f"Euler–Maruyama, dt = {ctx.setting('ms_dt', 0.005, 0.002):g}"),
+              f"Euler–Maruyama, dt = {cfg.ms_dt:g}"),
         Claim("lyapunov_check: d/c = the stationary level",
               "L V ≤ −cV + d ⇒ E V(X_t) ≤ e^(−ct)E V(X_0) + d/c",
               f"c = {ms['c']:.4f}, d = {ms['d']:.4f}, d/c = {ms['level']:.5f} vs "
@@ -271,7 +312,7 @@ def run(ctx: Context) -> Result:
                "kappa_max": infos.get("nn", {}).get("kappa_max")},
         "lyapunov_fit": "(c, d) on 4096 states visited by an independent pilot run",
         "mass_spring": {"c": 0.1, "k_injected": 0.4, "sigma": 0.3,
-                        "paths": ctx.setting("ms_paths", 2000, 10000)},
+                        "paths": cfg.ms_paths},
     }
     summary = (f"Ball-and-beam (Hauser–Sastry–Kokotović parameters) with torque and ball "
                f"noise σ ∈ {sigmas}, {paths} paths from {x0_text}, t1 = {t1:g}, dt = {dt:g}. "

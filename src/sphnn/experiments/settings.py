@@ -22,14 +22,16 @@ name and converts or refuses values by the field's type::
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 import typing
 from dataclasses import dataclass
 
 
 @dataclass(frozen=True)
-class Settings:
-    """Base of the experiments' settings (see the module docstring)."""
+class Settings(abc.ABC):
+    """Abstract base of the experiments' settings (see the module docstring):
+    each experiment's final subclass declares the fields and its ``full()``."""
 
     @classmethod
     def quick(cls):
@@ -37,9 +39,10 @@ class Settings:
         return cls()
 
     @classmethod
+    @abc.abstractmethod
     def full(cls):
-        """The paper-sized profile; an experiment whose two profiles agree keeps this."""
-        return cls()
+        """The paper-sized profile (an experiment whose two profiles agree returns
+        ``cls()``)."""
 
     @classmethod
     def profile(cls, name: str):

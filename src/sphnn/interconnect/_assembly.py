@@ -10,11 +10,11 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 import numpy as np
-from jaxtyping import Array
+from jaxtyping import ArrayLike
 
 from ..limits import DENSE_COMPOSITE_LIMIT
 from ..operators import is_constant
-from ..structure import PHS
+from ..structure import PHS, AbstractExplicitPHS
 from ..structured_network import structured
 from ._coupling import Coupling, PortRef
 from ._disturbances import Disturbances, disturbance_plan
@@ -31,8 +31,9 @@ from ._sparse import SparseMap
 
 
 def interconnect(
-    systems: Mapping[str, PHS | Replicated] | Sequence[PHS | Replicated],
-    coupling: Coupling | Array | None = None,
+    systems: (Mapping[str, AbstractExplicitPHS | Replicated]
+             | Sequence[AbstractExplicitPHS | Replicated]),
+    coupling: Coupling | ArrayLike | None = None,
     *,
     external: PortRef = None,
     name: str = "interconnection",
@@ -41,7 +42,7 @@ def interconnect(
     tol: float = 1e-10,
     shared_noise: Sequence | None = None,
     correlation=None,
-) -> PHS:
+) -> AbstractExplicitPHS:
     """Power-preserving interconnection of SPHS (paper Proposition 3).
 
     ``uᵢ = −Σⱼ (K + D)ᵢⱼ yⱼ + vᵢ`` closes the control ports; the result is the
@@ -116,7 +117,7 @@ def interconnect(
     conventions = {s.convention for _, (s, _) in items if s.base_noise_dim}
     mixed = len(conventions) > 1
     convention = conventions.pop() if len(conventions) == 1 else "ito"
-    drivers = any(isinstance(s, PHS) and (s.structure_noise or s.control_noise)
+    drivers = any(isinstance(s, AbstractExplicitPHS) and (s.structure_noise or s.control_noise)
                   for _, (s, _) in items)
     general = drivers or shared_noise is not None or correlation is not None
     if drivers:  # driver columns are Stratonovich: the composite's Σ is read that way
@@ -125,7 +126,7 @@ def interconnect(
     specs, systems_t, parts, correlations = [], [], [], []
     n = m = M = 0
     for nm, (system, count) in items:
-        if not isinstance(system, PHS):
+        if not isinstance(system, AbstractExplicitPHS):
             raise TypeError(f"part {nm!r} must be a PHS, got {type(system).__name__}")
         if drivers and system.convention == "ito" and system.base_noise_dim:
             system = system.to_stratonovich()

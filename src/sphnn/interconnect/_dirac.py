@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, SupportsIndex
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -14,7 +14,7 @@ import numpy as np
 
 from ..constrained import ConstrainedPHS
 from ..operators import as_dense
-from ..structure import PHS
+from ..structure import PHS, AbstractExplicitPHS
 
 
 def _normalise_ports(ports, m: int) -> tuple:
@@ -54,7 +54,7 @@ class DiracStructure(eqx.Module):
     E: np.ndarray
     ports: tuple = eqx.field(static=True)
 
-    def __init__(self, F, E, ports: Mapping[str, int] | Sequence | None = None):
+    def __init__(self, F, E, ports: Mapping[str, SupportsIndex] | Sequence | None = None):
         F = np.atleast_2d(np.asarray(F, dtype=np.float64))
         E = np.atleast_2d(np.asarray(E, dtype=np.float64))
         if F.shape != E.shape:
@@ -180,7 +180,7 @@ class DiracStructure(eqx.Module):
         return D.swap(*D.port_names)
 
     @classmethod
-    def from_phs(cls, system: PHS, x=None, *, storage: str = "storage",
+    def from_phs(cls, system: AbstractExplicitPHS, x=None, *, storage: str = "storage",
                  resistive: str = "resistive", control: str = "control",
                  noise: str | None = None) -> DiracStructure:
         """The Dirac structure of ``system`` at the state ``x`` (paper, Dirac
@@ -237,7 +237,7 @@ class DiracStructure(eqx.Module):
         convention: str = "ito",
         name: str = "dirac",
         tol: float = 1e-9,
-    ) -> PHS:
+    ) -> PHS | ConstrainedPHS:
         """Close the ports into an SPHS: storage ``(f_S, e_S) = (−ẋ, ∇H(x))``,
         resistive ``f_R = −R̃ e_R`` (``resistive = {port: R̃}``, ``R̃ ⪰ 0``),
         control ``(f_C, e_C) = (u, y)`` and noise ``f_N = ξ`` (``Σ dW``).

@@ -13,7 +13,7 @@ import lineax as lx
 from jaxtyping import Array
 
 from ..operators import evaluate, is_constant, matvec, rmatvec
-from ..structure import PHS
+from ..structure import AbstractExplicitPHS
 from ._sparse import SparseMap
 
 
@@ -29,15 +29,15 @@ class Replicated:
     integer array, to one copy as ``f"{name}{i}"``, and to all of them as
     ``name``."""
 
-    component: PHS
+    component: AbstractExplicitPHS
     count: int
     name: str
 
 
-def replicate(component: PHS, count: int, name: str | None = None) -> Replicated:
+def replicate(component: AbstractExplicitPHS, count: int, name: str | None = None) -> Replicated:
     """``count`` copies of ``component`` as one vectorised group (see
     [`Replicated`][sphnn.interconnect.Replicated])."""
-    if not isinstance(component, PHS):
+    if not isinstance(component, AbstractExplicitPHS):
         raise TypeError(f"replicate needs a PHS, got {type(component).__name__}")
     if int(count) < 1:
         raise ValueError(f"replicate needs count ≥ 1, got {count}")

@@ -3,7 +3,8 @@
 
 ``train`` writes ``OUT/``: ``config.json`` + ``model.eqx`` (a checkpoint that
 `sphnn.nn.load` reads), ``history.json``, ``train.npz`` and ``test.npz``
-(the data used) and ``metrics.json`` (the test metrics).
+(the data used), ``metrics.json`` (the test metrics) and ``report.html`` with
+``loss.png`` (the metrics as tables and the loss curve, `sphnn.nn.train_report`).
 
 One idea: the two learning commands of the command line, train and evaluate.
 """
@@ -304,7 +305,7 @@ def eval_key(seed: int):
 # Built in a temporary sibling of OUT and swapped in on success (sphnn.outputs).
 @staged_output(out="out", force="overwrite", inputs=("data_file",), command="sphnn train",
                known=("config.json", "model.eqx", "history.json", "train.npz", "test.npz",
-                      "metrics.json"))
+                      "metrics.json", "report.html", "loss.png"))
 def train(
     *,
     out: Path,
@@ -362,6 +363,7 @@ def train(
     from .data import generate, load_trajectories, uniform
     from .evaluate import evaluate
     from .train import fit, write_json
+    from .train_report import write_report
 
     if (system is None) == (data_file is None):
         raise ValueError("give exactly one of --system NAME or --data FILE")
@@ -486,6 +488,8 @@ def train(
     metrics["stopped"] = result.stopped
     metrics["n_params"] = net.n_params()
     write_json(out / "metrics.json", metrics)
+    write_report(out, run=run, metrics=metrics, history=result.history,
+                 summary=metrics_rows(metrics))
     return metrics
 
 

@@ -22,7 +22,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, PRNGKeyArray
+from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from ..simulate import simulate
 from ..solve import solve, solve_adaptive
@@ -32,8 +32,8 @@ from .excitation import replay
 
 def rollout(
     model,
-    x0: Float[Array, "P n"],
-    t: Float[Array, " T"],
+    x0: Float[ArrayLike, "P n"] | Float[ArrayLike, " n"],
+    t: Float[ArrayLike, " T"],
     *,
     rtol: float | None = None,
     atol: float | None = None,
@@ -43,7 +43,7 @@ def rollout(
     scheme: str | None = None,
     method: str = "rk4",
     sde_substeps: int = 10,
-    u: Float[Array, "P T m"] | None = None,
+    u: Float[ArrayLike, "P T m"] | None = None,
 ) -> Float[Array, "paths T n"]:
     """Trajectories of a learned model from ``x0`` on the times ``t``.
 
@@ -78,9 +78,9 @@ def rollout(
     return traj.x
 
 
-def flow(system, x0: Float[Array, "P n"], t: Float[Array, " T"], *, substeps: int = 16,
-         method: str = "rk4", rtol: float | None = None,
-         atol: float | None = None, u: Float[Array, "P T m"] | None = None
+def flow(system, x0: Float[ArrayLike, "P n"] | Float[ArrayLike, " n"], t: Float[ArrayLike, " T"],
+         *, substeps: int = 16, method: str = "rk4", rtol: float | None = None,
+         atol: float | None = None, u: Float[ArrayLike, "P T m"] | None = None
          ) -> Float[Array, "P T n"]:
     """The noise-free flow of ``system`` (``system.noise_free()``) from ``x0`` on
     the times ``t``: ``substeps`` RK4 steps per interval of a uniform grid
@@ -112,7 +112,7 @@ def _uniform(t):
     return dts
 
 
-def state_mse(x_true: Float[Array, "P T n"], x_pred: Float[Array, "P T n"]) -> float:
+def state_mse(x_true: Float[ArrayLike, "*shape"], x_pred: Float[ArrayLike, "*shape"]) -> float:
     """Desai et al.'s state MSE ``(1/2N) Σ ((q − q̂)² + (p − p̂)²)``: the mean
     over trajectories, times and the ``n`` components of the squared error."""
     return float(jnp.mean((jnp.asarray(x_true) - jnp.asarray(x_pred)) ** 2))
@@ -129,7 +129,8 @@ def mae_over_time(x_true, x_pred) -> Float[Array, "T n"]:
     return jnp.mean(jnp.abs(jnp.asarray(x_true) - jnp.asarray(x_pred)), axis=0)
 
 
-def diffusion_error(model, system, x: Float[Array, "k n"], t: float = 0.0) -> dict:
+def diffusion_error(model, system, x: Float[ArrayLike, "k n"] | Float[ArrayLike, " n"],
+                    t: float = 0.0) -> dict:
     """Learned ``Σ_θΣ_θᵀ`` against the true ``ΣΣᵀ`` at the states ``x``.
 
     ``Σ`` itself is identified only up to an orthogonal factor, so the
@@ -228,8 +229,8 @@ def law_comparison(model, data: Dataset, *, key: PRNGKeyArray, paths_per_state: 
             "n_states": S, "paths_per_state": paths_per_state, "truth": truth}
 
 
-def drift_error(model, system, x: Float[Array, "k n"], t: float = 0.0,
-                u: Float[Array, "k m"] | None = None) -> dict:
+def drift_error(model, system, x: Float[ArrayLike, "k n"] | Float[ArrayLike, " n"],
+                t: float = 0.0, u: Float[ArrayLike, "k m"] | None = None) -> dict:
     """Learned drift against the true one at the states ``x`` (and, for a
     model with an input port, the recorded inputs ``u``): ``rel_error`` is
     the relative RMS ``‖f_θ − f‖ / ‖f‖`` over states and components,

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float, PRNGKeyArray
+from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 
 class Signal(eqx.Module):
@@ -62,12 +62,12 @@ class Signal(eqx.Module):
 class MultisineSignal(Signal):
     """``u_j(t) = Σ_k a_jk sin(2π f_k t + φ_jk)``."""
 
-    freq: Float[Array, " K"]
-    amp: Float[Array, "m K"]
-    phase: Float[Array, "m K"]
+    freq: Float[Array, "*batch K"]  # *batch: the count of a sample, none for one realisation
+    amp: Float[Array, "*batch m K"]
+    phase: Float[Array, "*batch m K"]
 
     def __call__(self, t, x=None):
-        arg = 2 * jnp.pi * self.freq * t + self.phase
+        arg = 2 * jnp.pi * self.freq[None, :] * t + self.phase   # (m, K)
         return jnp.sum(self.amp * jnp.sin(arg), axis=-1)
 
 
@@ -75,9 +75,9 @@ class KnotSignal(Signal):
     """Values on knots ``t0 + j·hold``: linearly interpolated (``smooth``) or
     held (zero-order hold); constant beyond the last knot."""
 
-    t0: Float[Array, ""]
-    hold: Float[Array, ""]
-    levels: Float[Array, "J m"]
+    t0: Float[Array, "*batch"]  # *batch: the count of a sample, none for one realisation
+    hold: Float[Array, "*batch"]
+    levels: Float[Array, "*batch J m"]
     smooth: bool = eqx.field(static=True, default=True)
 
     def __call__(self, t, x=None):
@@ -294,7 +294,8 @@ def recorded(us: Float[Array, "N T m"], t0: float, dt: float) -> KnotSignal:
     return KnotSignal(jnp.full((N,), t0 - 0.5 * dt), jnp.full((N,), dt), us, smooth=False)
 
 
-def replay(system, us: Float[Array, "N T m"], X0: Float[Array, "N n"], t0: float, dt: float, *,
+def replay(system, us: Float[ArrayLike, "N T m"], X0: Float[ArrayLike, "P n"], t0: float,
+           dt: float, *,
            key: PRNGKeyArray | None = None, substeps: int = 16,
            scheme: str = "rk4") -> Float[Array, "N T n"]:
     """``system`` driven by the recorded inputs ``us`` (one row per path, held
@@ -302,6 +303,7 @@ def replay(system, us: Float[Array, "N T m"], X0: Float[Array, "N n"], t0: float
     the states at ``t0 + k·dt``, ``k = 0..T−1``, with ``substeps`` steps of
     ``scheme`` per interval (a stochastic system needs ``key`` and an SDE
     scheme)."""
+    # X0's rows are named P, not N, in the annotation: the shape check below names the mismatch
     us = jnp.asarray(us, float)
     X0 = jnp.atleast_2d(jnp.asarray(X0, float))
     if us.ndim != 3 or us.shape[0] != X0.shape[0] or us.shape[2] != system.input_dim:

@@ -131,7 +131,7 @@ def ekf_likelihood(substeps: int = 4, jitter: float = 1e-8, *, jacobian: str = "
         u = batch.u if getattr(model, "has_inputs", False) else None
         m, P = transition_moments(model, batch.t, batch.x, batch.dt, u, substeps=K,
                                   jacobian=jacobian, frozen=frozen)
-        C = P + jitter * batch.dt[:, None, None] * jnp.eye(n)
+        C = P + jitter * batch.dt[:, None, None] * jnp.eye(n)[None]
         return jnp.mean(gaussian_nll(batch.x_next - m, C))
 
     extra = "" if jacobian == "stages" else f", jacobian={jacobian}" + (", frozen" if frozen
@@ -248,7 +248,8 @@ def observed_only(data, observe: Sequence[int], obs_noise=0.0, *, key=None):
             raise ValueError("observed_only: obs_noise > 0 needs a key (jax.random.key(seed))")
         sd = jnp.broadcast_to(jnp.asarray(obs_noise, x.dtype), (len(idx),))
         noise = jnp.zeros_like(x).at[..., idx].set(
-            sd * jax.random.normal(key, x.shape[:-1] + (len(idx),), x.dtype))
+            sd.reshape((1,) * (x.ndim - 1) + (-1,))  # one sd per observed component
+            * jax.random.normal(key, x.shape[:-1] + (len(idx),), x.dtype))
         x = x + noise
     meta = {**data.meta, "observed": idx.tolist(), "obs_noise": np.asarray(obs_noise).tolist()}
     return Dataset(data.t, x, None, None, meta=meta, u=data.u)

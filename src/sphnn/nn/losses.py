@@ -112,7 +112,7 @@ def gaussian_nll_loss(jitter: float = 1e-8) -> Loss:
         n = batch.x.shape[-1]
         f = _drift(model, batch.t, batch.x, batch.u)
         S = _diffusion(model, batch.t, batch.x, "gaussian_nll_loss")
-        cov = (jnp.einsum("bik,bjk->bij", S, S) + jitter * jnp.eye(n)) * dt[:, None, None]
+        cov = (jnp.einsum("bik,bjk->bij", S, S) + jitter * jnp.eye(n)[None]) * dt[:, None, None]
         r = batch.x_next - batch.x - f * dt[:, None]
         chol = jnp.linalg.cholesky(cov)
         z = jax.vmap(lambda c, v: jax.scipy.linalg.solve_triangular(c, v, lower=True))(chol, r)

@@ -43,7 +43,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from ..interconnect import damper, gyrator, interconnect, replicate, spring
 from ..schemes.explicit import rk4_step
-from ..structure import PHS
+from ..structure import PHS, AbstractExplicitPHS
 from .losses import Loss
 from .models import PHNN, LearnedModel, StochasticPHNN
 from .parts import mlp
@@ -54,9 +54,13 @@ class MechanicalEnergy(eqx.Module):
 
         H_θ(q, p) = ½ pᵀM_θ⁻¹p + ½ qᵀK_θq + V_θ(q),   M_θ⁻¹ = L_M L_Mᵀ + εI,  K_θ = L_K L_Kᵀ
 
-    (learned inverse mass and stiffness, both SPD; ``V_θ`` an MLP of ``q``
-    whose last layer starts at ``0.1×`` its default scale). Pass it as
-    ``PortedPHNN(..., hamiltonian=MechanicalEnergy(d, key=...))``.
+    (learned inverse mass and stiffness, both SPD, starting at ``M = mass·I``
+    and ``K = stiffness·I``; ``V_θ`` an MLP of ``q`` whose last layer starts at
+    ``0.1×`` its default scale). Pass it as
+    ``PortedPHNN(..., energy="mechanical", energy_options={...})``.
+
+    ``correction``: ``"mlp"`` (``V_θ`` the MLP) or ``"none"`` (``V_θ = 0``: a
+    linear part, four parameters ``M_θ, K_θ`` and the core's damping and noise).
 
     Why: a tanh MLP is bounded, so a plain MLP potential can only imitate the
     ``½kq²`` of a linear spring over the range of the data, with errors of a
@@ -65,18 +69,33 @@ class MechanicalEnergy(eqx.Module):
     wobbles by ±0.05 at 64 or 256 trajectories and 1500 or 4000 steps) and
     that a network of the parts integrates into a biased mean. The quadratic
     terms carry the linear part exactly (a parametric, statistically
-    efficient estimate), the MLP only what is left."""
+    efficient estimate), the MLP only what is left. The MLP's own degrees of
+    freedom are pinned by the data only to their sampling error: on that
+    oscillator (128 excited trajectories over [0, 20], σ = 0.3) the fitted
+    correction carries a force offset of −0.006 to −0.008 at ``q = 0``
+    (about σ/√T of the data) and, started at ``M = K = 0.5``, shares the stiffness with
+    ``K_θ`` (``K_θ`` 0.89, force error up to 0.011); with ``"none"``
+    ``K_θ`` = 0.993. Use ``"none"`` where the part is known to be linear."""
 
     L_mass: Float[Array, "d d"]
     L_stiff: Float[Array, "d d"]
     V_net: eqx.nn.MLP
     d: int = eqx.field(static=True)
+    correction: str = eqx.field(static=True)
 
     def __init__(self, d: int = 1, *, width: int = 16, depth: int = 2, activation: str = "tanh",
+                 mass: float = 1.0, stiffness: float = 1.0, correction: str = "mlp",
                  key: PRNGKeyArray):
+        if correction not in CORRECTIONS:
+            raise ValueError(f"correction must be one of {CORRECTIONS}, got {correction!r}")
+        for name, v in (("mass", mass), ("stiffness", stiffness)):
+            if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} (the starting value) must be a positive number, "
+                                 f"got {v!r}")
         self.d = int(d)
-        self.L_mass = jnp.eye(self.d)
-        self.L_stiff = jnp.eye(self.d)
+        self.correction = correction
+        self.L_mass = jnp.eye(self.d) / np.sqrt(float(mass))
+        self.L_stiff = jnp.eye(self.d) * np.sqrt(float(stiffness))
         self.V_net = mlp(self.d, "scalar", width, depth, activation, key, final_scale=0.1)
 
     def inverse_mass(self) -> Float[Array, "d d"]:
@@ -85,12 +104,21 @@ class MechanicalEnergy(eqx.Module):
     def stiffness(self) -> Float[Array, "d d"]:
         return self.L_stiff @ self.L_stiff.T
 
+    def correction_potential(self, q):
+        """``V_θ(q)`` (see ``correction``)."""
+        if self.correction == "none":
+            return jnp.zeros((), dtype=jnp.result_type(q))
+        return self.V_net(q)
+
     def potential(self, q):
-        return 0.5 * q @ self.stiffness() @ q + self.V_net(q)
+        return 0.5 * q @ self.stiffness() @ q + self.correction_potential(q)
 
     def __call__(self, x):
         q, p = x[: self.d], x[self.d:]
         return 0.5 * p @ self.inverse_mass() @ p + self.potential(q)
+
+
+CORRECTIONS = ("mlp", "none")
 
 
 def _port(G, n: int, input_dim: int | None):
@@ -151,7 +179,9 @@ class PortedPHNN(LearnedModel):
       ``½pᵀM_θ⁻¹p + ½qᵀK_θq + V_θ(q)`` (learned SPD mass and stiffness, an
       MLP correction of ``width``/``depth``): the better-posed choice for a
       mechanical part with ``x = (q, p)`` (not with ``coisotropic=True``,
-      whose noise is built on the core's own energy network).
+      whose noise is built on the core's own energy network);
+      ``energy_options`` its ``mass``, ``stiffness`` (starting values) and
+      ``correction`` (``"mlp"`` or ``"none"``).
 
     The training data must carry the inputs (``Dataset.u``); ``drift(t, x, u)``
     with ``u=None`` is the unforced model.
@@ -168,7 +198,8 @@ class PortedPHNN(LearnedModel):
     def __init__(self, state_dim: int = 2, *, G="default", input_dim: int | None = None,
                  G_mask=None, stochastic: bool = True, width: int = 64, depth: int = 2,
                  activation: str = "tanh", core: dict | None = None,
-                 energy: str | None = None, key: PRNGKeyArray | None = None, **options):
+                 energy: str | None = None, energy_options: dict | None = None,
+                 key: PRNGKeyArray | None = None, **options):
         n = int(state_dim)
         kc, kg = jax.random.split(jax.random.key(0) if key is None else key)
         if energy not in (None, "mechanical"):
@@ -176,6 +207,15 @@ class PortedPHNN(LearnedModel):
         if energy and (n % 2 or options.get("coisotropic") or "hamiltonian" in options):
             raise ValueError("energy='mechanical' needs an even state_dim (x = (q, p)), and "
                              "neither coisotropic=True nor a hamiltonian= option")
+        if energy_options is not None and (not energy or not isinstance(energy_options, dict)):
+            raise ValueError(f"energy_options (a dict of MechanicalEnergy's mass, stiffness, "
+                             f"correction) needs energy='mechanical', got energy={energy!r} and "
+                             f"energy_options={energy_options!r}")
+        energy_options = dict(energy_options or {})
+        unknown = sorted(set(energy_options) - {"mass", "stiffness", "correction"})
+        if unknown:
+            raise ValueError(f"energy_options: unknown key(s) {unknown}; expected some of "
+                             f"['correction', 'mass', 'stiffness']")
         self.G_fixed, m, learned = _port(G, n, input_dim)
         self.G_pattern = _port_mask(G_mask, n, m)
         self.n, self.m, self.stochastic = n, m, bool(stochastic)
@@ -192,7 +232,7 @@ class PortedPHNN(LearnedModel):
         core_config = self.core.config()  # the skeleton; the energy is rebuilt from `energy`
         if energy:
             H = MechanicalEnergy(n // 2, width=width, depth=depth, activation=activation,
-                                 key=jax.random.fold_in(kc, 1))
+                                 key=jax.random.fold_in(kc, 1), **energy_options)
             self.core = eqx.tree_at(lambda c: c.H_net, self.core, H)
         if learned:
             init = (np.concatenate([np.zeros((n // 2, m)), np.eye(m)]) if 2 * m == n
@@ -208,7 +248,8 @@ class PortedPHNN(LearnedModel):
         self.config_json = json.dumps(dict(
             state_dim=n, G=G_cfg, input_dim=m, stochastic=self.stochastic, width=width,
             G_mask=None if self.G_pattern is None else [list(r) for r in self.G_pattern],
-            depth=depth, activation=activation, energy=energy, core=core_config))
+            depth=depth, activation=activation, energy=energy, core=core_config,
+            **({"energy_options": energy_options} if energy_options else {})))
 
     # ----------------------------------------------------------- pieces
     @property
@@ -265,8 +306,9 @@ class PortedPHNN(LearnedModel):
 TOPOLOGIES = ("ring", "chain")
 
 
-def spring_network(part: PHS, N: int, *, topology: str = "ring", stiffness: float = 1.0,
-                   damping: float = 0.0, name: str | None = None) -> PHS:
+def spring_network(part: AbstractExplicitPHS, N: int, *, topology: str = "ring",
+                   stiffness: float = 1.0, damping: float = 0.0,
+                   name: str | None = None) -> AbstractExplicitPHS:
     """``N`` copies of a one-port part (``input_dim = 1``: a force in, a
     velocity out) joined by linear springs ``H_s = κQ²/2`` between
     neighbours, as [`sphnn.interconnect`][sphnn.interconnect.interconnect] of two replicated
@@ -282,7 +324,7 @@ def spring_network(part: PHS, N: int, *, topology: str = "ring", stiffness: floa
     Matrix-free beyond 64 states: no ``n × n`` array is formed."""
     if topology not in TOPOLOGIES:
         raise ValueError(f"topology must be one of {TOPOLOGIES}, got {topology!r}")
-    if not isinstance(part, PHS) or part.input_dim != 1:
+    if not isinstance(part, AbstractExplicitPHS) or part.input_dim != 1:
         raise ValueError(f"spring_network needs a PHS part with one input (force in, velocity "
                          f"out), got {type(part).__name__} with "
                          f"{getattr(part, 'input_dim', None)} inputs")

@@ -34,16 +34,23 @@ The stage equations, in the increments ``Z_i = X_i − x`` (well scaled, O(h)),
 are solved from the explicit Euler predictor ``Z_i = c_i (h f(x) + B(x) ΔW)``
 with the Cauchy criterion ``|ΔZ| ≤ atol + rtol |Z|`` (defaults ``1e-12`` in
 float64, ``1e-5`` in float32) by the scheme's ``iteration``
-([`newton_solve`][sphnn.schemes.collocation.newton_solve]): by default (``"auto"``) the simplified
+([`newton_solve`][sphnn.schemes.stage_solve.newton_solve]): by default (``"auto"``) the simplified
 Newton method whose matrix ``I − A ⊗ ∂k/∂x(x)`` is built from one ``n × n`` Jacobian and inverted
 once per step (for s = 2 through its commuting ``n × n`` blocks), for up to
 `DENSE_LIMIT` unknowns, and the matrix-free Newton–Krylov method (GMRES on
 Jacobian-vector products) above; ``"picard"`` (fixed point with a contraction
 bound) is the cheapest for large non-stiff networks, ``"newton"`` the full
-Newton of Optimistix. Failure to converge within ``max_steps`` is reported as
-``aux["converged"] = False``, which [`sphnn.simulate`][sphnn.simulate.simulate] turns into an error
-naming the step, time and path (``sphnn.solve`` returns it as the path's
-status).
+Newton of Optimistix. On a separable system
+([`sphnn.structured.SeparablePHS`][sphnn.structured.SeparablePHS]) ``"picard"`` sweeps the
+halves Gauss–Seidel fashion from ``Z = 0`` (the position increments ``h D∇T(p)``
+first, then the momenta against them), which squares the contraction rate for the
+cost of one residual. Under ``vmap`` (paths) the iterations of all paths run as one
+loop until the last path has converged (a custom batching rule: no per-path
+selects); ``shared_jacobian=True`` builds one simplified-Newton matrix per step for
+all paths (exact for a linear drift with additive noise). Failure to converge
+within ``max_steps`` is reported as ``aux["converged"] = False``, which
+[`sphnn.simulate`][sphnn.simulate.simulate] turns into an error naming the step, time and
+path (``sphnn.solve`` returns it as the path's status).
 """
 
 from __future__ import annotations
@@ -55,10 +62,16 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 import numpy as np
-import optimistix as optx
 
 from ..operators import matvec, rmatvec
+from ..structured import SeparablePHS
 from .base import AbstractScheme
+from .stage_solve import (
+    ITERATIONS,
+    dense_inverse,
+    newton_solve,
+    resolve_iteration,
+)
 
 _S3 = np.sqrt(3.0)
 _S15 = np.sqrt(15.0)
@@ -83,11 +96,6 @@ TABLEAUX: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {
 }
 
 
-def default_tolerance(dtype) -> float:
-    """The Newton tolerance used when none is given: 1e-12 (float64), 1e-5 (float32)."""
-    return 1e-12 if jnp.dtype(dtype) == jnp.float64 else 1e-5
-
-
 def split_increment(system, dW):
     """``ΔW = (ΔW^S, ΔW^C, ΔW^N)``: structure driver (scalar or ``None``), control
     drivers ``(m_u,)`` or ``None``, base noise ``(m,)`` or ``None``."""
@@ -108,171 +116,13 @@ def control_port_noise(system, x, u, dWc):
     return system.control_noise * matvec(system.G_at(x), u * dWc)
 
 
-#: The stage solvers of `AbstractImplicitScheme` (``iteration=``).
-ITERATIONS = ("auto", "simplified", "newton", "krylov", "picard", "fixed_point")
-#: Unknowns up to which ``iteration="auto"`` factors a dense Newton matrix.
-DENSE_LIMIT = 256
-
-
-def resolve_iteration(scheme, size: int) -> str:
-    """The iteration ``"auto"`` stands for: the simplified Newton with a dense
-    matrix up to `DENSE_LIMIT` unknowns, the matrix-free Newton–Krylov above."""
-    if scheme.iteration != "auto":
-        return scheme.iteration
-    return "simplified" if size <= DENSE_LIMIT else "krylov"
-
-
-def newton_solve(scheme, F, y0, args, jacobian=None, inverse=False):
-    """Solve ``F(y, args) = 0`` with the scheme's iteration and tolerance;
-    returns ``(y, converged)``.
-
-    - ``"simplified"``: the simplified Newton method ``y ← y − M⁻¹F(y)`` with one
-      matrix ``M ≈ ∂F/∂y`` per solve, factored (inverted) once and reused by every
-      iteration: ``jacobian()`` when the scheme supplies a cheap one (the Gauss
-      schemes: ``I − A ⊗ ∂k/∂x`` from one ``n × n`` Jacobian at the step's start,
-      Hairer–Wanner IV.8; ``inverse=True``: it returns ``M⁻¹``), else ``∂F/∂y``
-      at the predictor. Linear convergence at a
-      rate ``O(h)``; stops on ``|Δy| ≤ atol + rtol |y|``.
-    - ``"newton"``: `optimistix.Newton` (a fresh dense Jacobian and LU per
-      iteration; the former default).
-    - ``"krylov"``: matrix-free Newton–Krylov, `optimistix.Newton` whose
-      linear systems are solved by ``lineax.GMRES`` on Jacobian-vector products
-      (no matrix is formed: for large or operator-valued systems). The Newton
-      matrix of a stage system is ``I − O(h)``, so the identity is the (cheap)
-      preconditioner and GMRES converges in a few products.
-    - ``"picard"``: fixed-point iteration ``y ← y − F(y)`` stopped by the
-      a-posteriori bound of a contraction, ``|y_k − y*| ≤ q/(1 − q) |y_k − y_{k−1}|``
-      with ``q`` the observed contraction ratio; the step is reported
-      non-convergent when ``q ≥ 1`` (no contraction: the iteration does not
-      converge there). One residual a step: the cheapest for non-stiff large
-      systems (``h Lip(f) ≪ 1``).
-    - ``"fixed_point"``: exactly ``max_steps`` Picard iterations differentiated
-      through the iterations (kept for training by simulation).
-
-    Every iteration but ``"fixed_point"`` is differentiated by the implicit
-    function theorem, ``dy = −(∂F/∂y)⁻¹ ∂F/∂θ dθ`` at the solution (one linear
-    solve with the exact Jacobian, dense or GMRES; the iterations are never
-    unrolled): ``"newton"`` and ``"krylov"`` through ``optimistix.ImplicitAdjoint``,
-    ``"simplified"`` and ``"picard"`` through the same theorem written as a
-    custom JVP ([`implicit_root`][sphnn.schemes.collocation.implicit_root])."""
-    tol_r = scheme.rtol if scheme.rtol is not None else default_tolerance(y0.dtype)
-    tol_a = scheme.atol if scheme.atol is not None else default_tolerance(y0.dtype)
-    kind = resolve_iteration(scheme, y0.size)
-    if kind == "fixed_point":
-        y, _ = jax.lax.scan(lambda y, _: (y - F(y, args), None), y0, None,
-                            length=scheme.max_steps)
-        return y, jnp.max(jnp.abs(F(y, args))) <= tol_a + tol_r * jnp.max(jnp.abs(y))
-    if kind in ("simplified", "picard"):
-        fn = eqx.filter_closure_convert(F, y0, args)
-        jac = None
-        if kind == "simplified" and jacobian is not None:
-            jac = eqx.filter_closure_convert(jacobian)
-        return implicit_root(fn, jac, y0, args, kind=kind, rtol=tol_r, atol=tol_a,
-                             max_steps=scheme.max_steps, inverse=inverse)
-    linear_solver = scheme.linear_solver
-    if kind == "krylov" and isinstance(linear_solver, lx.LU):
-        linear_solver = _gmres(tol_r, tol_a)
-    solver = optx.Newton(rtol=tol_r, atol=tol_a, linear_solver=linear_solver)
-    sol = optx.root_find(F, solver, y0, args, max_steps=scheme.max_steps, throw=False)
-    return sol.value, sol.result == optx.RESULTS.successful
-
-
-def _gmres(rtol, atol):
-    return lx.GMRES(rtol=rtol, atol=atol, restart=20, stagnation_iters=20, max_steps=200)
-
-
-_SMALL = 16  # up to this size the inverse is written out (vectorises over paths)
-
-
-def _dense_inverse(M):
-    """``M⁻¹``: Gauss–Jordan with partial pivoting written in array operations
-    for small ``M`` (under ``vmap`` it runs vectorised across paths, where a
-    batched LAPACK call costs ~5× the whole simplified-Newton step), LAPACK above."""
-    n = M.shape[0]
-    if n > _SMALL:
-        return jnp.linalg.inv(M)
-    if n == 1:
-        return 1.0 / M
-    if n == 2:  # the adjugate: four products, no elimination
-        a, b, c, d = M[0, 0], M[0, 1], M[1, 0], M[1, 1]
-        return jnp.stack([jnp.stack([d, -b]), jnp.stack([-c, a])]) / (a * d - b * c)
-    W = jnp.concatenate([M, jnp.eye(n, dtype=M.dtype)], axis=1)
-    rows = jnp.arange(n)
-    for k in range(n):
-        mag = jnp.where(rows >= k, jnp.abs(W[:, k]), -1.0)
-        hot = rows == jnp.argmax(mag)  # the pivot row, one-hot
-        pivot_row = jnp.sum(jnp.where(hot[:, None], W, 0.0), axis=0)
-        row_k = W[k]
-        # swap rows k and the pivot row, then eliminate column k from the others
-        W = jnp.where(hot[:, None], row_k[None], W).at[k].set(pivot_row)
-        W = W.at[k].set(W[k] / W[k, k])
-        W = W - jnp.where(rows[:, None] == k, 0.0, W[:, k : k + 1] * W[k][None])
-    return W[:, n:]
-
-
-def _iterate(fn, jac, y0, args, kind, rtol, atol, max_steps, inverse):
-    """The forward loop of [`implicit_root`][sphnn.schemes.collocation.implicit_root] (never
-    differentiated)."""
-    if kind == "simplified":
-        if jac is None:
-            Minv = _dense_inverse(jax.jacfwd(lambda y: fn(y, args))(y0))
-        else:
-            Minv = jac() if inverse else _dense_inverse(jac())
-        correction = lambda y: Minv @ fn(y, args)
-    else:
-        correction = lambda y: fn(y, args)
-    big = jnp.asarray(jnp.inf, y0.dtype)
-
-    def cond(c):
-        return (c[1] < max_steps) & ~c[2] & ~c[4]
-
-    def body(c):
-        y, k, _, prev, _ = c
-        d = correction(y)
-        y = y - d
-        size = jnp.max(jnp.abs(d))
-        tol = atol + rtol * jnp.max(jnp.abs(y))
-        if kind == "picard":
-            q = size / prev  # the observed contraction ratio (undefined at k = 0)
-            bound = jnp.where((k > 0) & (q < 1), q / (1 - q) * size, big)
-            done = (bound <= tol) | (size <= 0.01 * tol)
-            failed = (k > 1) & (q >= 1)
-        else:
-            done = size <= tol
-            failed = ~jnp.isfinite(size)
-        return y, k + 1, done, size, failed
-
-    y, _, done, _, _ = jax.lax.while_loop(
-        cond, body, (y0, jnp.zeros((), jnp.int32), jnp.zeros((), bool), big,
-                     jnp.zeros((), bool)))
-    return y, done
-
-
-@eqx.filter_custom_jvp
-def implicit_root(fn, jac, y0, args, *, kind, rtol, atol, max_steps, inverse=False):
-    """``(y*, converged)`` with ``fn(y*, args) = 0`` by the iteration ``kind``
-    (``"simplified"`` or ``"picard"``, see
-    [`newton_solve`][sphnn.schemes.collocation.newton_solve]), differentiated by the implicit
-    function theorem (custom JVP; reverse mode transposes it)."""
-    return _iterate(fn, jac, y0, args, kind, rtol, atol, max_steps, inverse)
-
-
-@implicit_root.def_jvp
-def _implicit_root_jvp(primals, tangents, *, kind, rtol, atol, max_steps, inverse=False):
-    fn, jac, y0, args = primals
-    t_fn, _, _, t_args = tangents
-    y, converged = _iterate(fn, jac, y0, args, kind, rtol, atol, max_steps, inverse)
-    # dF/dθ · dθ at the solution (y held fixed), then dy = −(∂F/∂y)⁻¹ of it.
-    _, rhs = eqx.filter_jvp(lambda f, a: f(y, a), (fn, args), (t_fn, t_args))
-    if rhs is None:
-        return (y, converged), (jnp.zeros_like(y), None)
-    F_y = lambda v: fn(v, args)
-    if y.size <= DENSE_LIMIT:
-        dy = -jnp.linalg.solve(jax.jacfwd(F_y)(y), rhs)
-    else:
-        op = lx.JacobianLinearOperator(lambda v, _: F_y(v), y)
-        dy = -lx.linear_solve(op, rhs, _gmres(rtol, atol)).value
-    return (y, converged), (dy, None)
+def separable_halves(system) -> bool:
+    """Whether ``system`` is a [`SeparablePHS`][sphnn.structured.SeparablePHS] on its
+    fused path (additive noise on the momenta, no extra drift): its position
+    increment ``h D∇T(p)`` depends on the momenta only, and its drift is
+    ``(J − R)∇H + G u`` exactly (no injected energy)."""
+    return (isinstance(system, SeparablePHS) and not system.structure_noise
+            and not system.control_noise and system.extra_drift is None)
 
 
 class AbstractImplicitScheme(AbstractScheme):
@@ -283,12 +133,17 @@ class AbstractImplicitScheme(AbstractScheme):
     declared non-convergent. ``linear_solver``: the lineax solver of the
     ``"newton"`` systems (dense LU by default; ``lineax.GMRES`` for a
     matrix-free solve; ``"krylov"`` uses GMRES). ``iteration``: one of
-    `ITERATIONS` (see [`newton_solve`][sphnn.schemes.collocation.newton_solve]); ``"auto"`` is the
-    simplified Newton up to `DENSE_LIMIT` unknowns and Newton–Krylov above."""
+    `ITERATIONS` (see [`newton_solve`][sphnn.schemes.stage_solve.newton_solve]); ``"auto"`` is the
+    simplified Newton up to `DENSE_LIMIT` unknowns and Newton–Krylov above.
+    ``shared_jacobian``: the simplified Newton builds one matrix per step for all
+    paths instead of one per path (exact for a linear drift with additive noise:
+    quadratic ``H``, constant ``J``, ``R``, ``G``, ``Σ``; see
+    [`newton_solve`][sphnn.schemes.stage_solve.newton_solve])."""
 
     rtol: float | None = None
     atol: float | None = None
     max_steps: int = eqx.field(default=40, static=True)
+    shared_jacobian: bool = eqx.field(default=False, static=True)
     linear_solver: lx.AbstractLinearSolver = lx.LU()
     iteration: str = eqx.field(default="newton", static=True)
 
@@ -303,7 +158,7 @@ class AbstractImplicitScheme(AbstractScheme):
 
 _GAUSS_PRESERVES = (
     "quadratic invariants on every path; the discrete energy balance of "
-    "Definition def:dsphs (exact for quadratic H, O(h^{2s+1}) per step otherwise)"
+    "Definition 8 of arXiv:2509.06674 (exact for quadratic H, O(h^{2s+1}) per step otherwise)"
 )
 _MIDPOINT_PRESERVES = (
     "quadratic invariants on every path; exact discrete energy balance for quadratic H"
@@ -365,22 +220,58 @@ class AbstractGauss(AbstractImplicitScheme):
             Jk = jax.jacfwd(lambda X: stage(t + 0.5 * h, X)[0])(x)
             eye = jnp.eye(n, dtype=dtype)
             if s == 1:
-                return _dense_inverse(eye - A[0, 0] * Jk)
+                return dense_inverse(eye - A[0, 0] * Jk)
             if s == 2:
                 # blocks of M are polynomials in Jk and commute: M⁻¹ = adj(M) S⁻¹ with
                 # S = I − tr(A) Jk + det(A) Jk², one n × n inverse instead of 2n × 2n
                 J2 = Jk @ Jk
-                S_inv = _dense_inverse(eye - (A[0, 0] + A[1, 1]) * Jk
+                S_inv = dense_inverse(eye - (A[0, 0] + A[1, 1]) * Jk
                                        + (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) * J2)
                 adj = [[eye - A[1, 1] * Jk, A[0, 1] * Jk], [A[1, 0] * Jk, eye - A[0, 0] * Jk]]
                 return jnp.block([[blk @ S_inv for blk in row] for row in adj])
-            return _dense_inverse(jnp.eye(s * n, dtype=dtype) - jnp.kron(A, Jk))
+            return dense_inverse(jnp.eye(s * n, dtype=dtype) - jnp.kron(A, Jk))
 
-        K0, _ = stage(t, x)
-        z0 = (c[:, None] * K0[None, :]).reshape(-1)
-        z, converged = newton_solve(self, residual, z0, None, jacobian, inverse=True)
+        update = None
+        halves = resolve_iteration(self, s * n) == "picard" and separable_halves(system)
+        if halves:
+            dq = system.d_q
+            q, p = x[:dq], x[dq:]
+
+            def sweep(parts, _):
+                # Gauss–Seidel over the halves: the q-increment h D∇T(p) needs only p,
+                # so the q-half is updated first and the p-half sees it (rate ~ the
+                # Jacobi rate squared, for the cost of one residual); the halves are
+                # carried apart (joining them each sweep is a copy of the state)
+                _, Zp = parts
+                Pp = p[None] + Zp
+                Zq = _combine(A, jnp.stack([h * system.D_mv(system.gradT(Pp[i]))
+                                            for i in range(s)]))
+                Kp = jnp.stack([_separable_stage(system, ts[i], q + Zq[i], Pp[i], h, dW,
+                                                 control)[1] for i in range(s)])
+                return Zq, _combine(A, Kp)
+
+            def split(zflat):
+                Z = zflat.reshape(s, n)
+                return Z[:, :dq], Z[:, dq:]
+
+            def join(parts):
+                return jnp.concatenate(parts, axis=1).reshape(-1)
+
+            update = (sweep, split, join)
+            z0 = jnp.zeros((s * n,), dtype)  # one sweep from 0 is the Euler predictor
+        else:
+            K0, _ = stage(t, x)
+            z0 = (c[:, None] * K0[None, :]).reshape(-1)
+        z, converged = newton_solve(self, residual, z0, None, jacobian, inverse=True,
+                                    update=update)
         X = x[None, :] + z.reshape(s, n)
-        K, stage_values = stages(X)
+        if halves:
+            out = [_separable_stage(system, ts[i], X[i, :dq], X[i, dq:], h, dW, control)
+                   for i in range(s)]
+            K = jnp.stack([jnp.concatenate(o[:2]) for o in out])
+            stage_values = jax.tree.map(lambda *v: jnp.stack(v), *[o[2] for o in out])
+        else:
+            K, stage_values = stages(X)
         return X, K, stage_values, converged
 
     def step(self, system, t, h, x, dW, control):
@@ -390,11 +281,30 @@ class AbstractGauss(AbstractImplicitScheme):
         s = self.stages
         X, K, (U, Fs, Gs), converged = self.collocate(system, t, h, x, dW, control)
         x_next = x + _combine(b[None], K)[0]
-        terms = [_stage_balance(system, ts[i], X[i], U[i], Fs[i], Gs[i], dW) for i in range(s)]
+        balance = _separable_balance if separable_halves(system) else _stage_balance
+        terms = [balance(system, ts[i], X[i], U[i], Fs[i], Gs[i], dW) for i in range(s)]
         aux = {k: (h if k in _RATES else 1.0) * sum(b[i] * terms[i][k] for i in range(s))
                for k in terms[0]}
         aux["converged"] = converged
         return x_next, aux
+
+
+def _separable_stage(system, ti, Q, Pm, h, dW, control):
+    """One stage of a separable system on its halves (see `separable_halves`):
+    ``(h D∇T(p), h(−Dᵀ∇V(q) − R_p∇T(p) + G_p u) + Σ_p ΔW, (u, f, BΔW))``."""
+    X = jnp.concatenate([Q, Pm])
+    u = control(ti, X)
+    eq, ep = system.gradV(Q), system.gradT(Pm)
+    fq = system.D_mv(ep)
+    fp = -system.DT_mv(eq)
+    if system.Rp_mv is not None:
+        fp = fp - system.Rp_mv(ep)
+    if system.input_dim:
+        fp = fp + system.Gp_mv(system.input_value(ti, X, u))
+    gp = system.noisep_mv(dW) if system.noisep_mv is not None else jnp.zeros_like(fp)
+    f = jnp.concatenate([fq, fp])
+    g = jnp.concatenate([jnp.zeros_like(fq), gp])
+    return h * fq, h * fp + gp, (u, f, g)
 
 
 def _combine(A, K):
@@ -404,6 +314,21 @@ def _combine(A, K):
 
 
 _RATES = ("dissipated", "supplied", "injected")
+
+
+def _separable_balance(system, t, X, u, f, g, dW):
+    """The stage balance terms (``_stage_balance``) of a separable system
+    (`separable_halves`) on the momenta half, where ``R``, ``G`` and ``Σ`` act: one
+    pass over the state for all terms (each separate reduction over a network's
+    state costs about as much as its residual); no injected energy."""
+    dq = system.d_q
+    ep = system.gradT(X[dq:])
+    zero = jnp.zeros_like(ep)
+    Rep = system.Rp_mv(ep) if system.Rp_mv is not None else zero
+    Gu = system.Gp_mv(system.input_value(t, X, u)) if system.input_dim else zero
+    sums = jnp.sum(jnp.stack([-ep * Rep, ep * Gu, ep * g[dq:]]), axis=-1)
+    return {"dissipated": sums[0], "supplied": sums[1],
+            "injected": jnp.zeros((), X.dtype), "noise": sums[2]}
 
 
 def _stage_balance(system, t, X, u, f, g, dW):
@@ -418,7 +343,10 @@ def _stage_balance(system, t, X, u, f, g, dW):
         out["supplied"] = jnp.vdot(rmatvec(system.G_at(X), e), u)
     else:
         out["supplied"] = jnp.zeros((), X.dtype)
-    out["injected"] = jnp.vdot(e, f - system.structure_field(X) - Gu)
+    if separable_halves(system):  # f = (J − R)∇H + G u by construction
+        out["injected"] = jnp.zeros((), X.dtype)
+    else:
+        out["injected"] = jnp.vdot(e, f - system.structure_field(X) - Gu)
     noise = jnp.vdot(e, g)
     _, dWc, _ = split_increment(system, dW)
     if dWc is not None:

@@ -42,7 +42,8 @@ import jax.numpy as jnp
 
 from ..structure import as_dense, matvec
 from .base import AbstractScheme
-from .collocation import TABLEAUX, AbstractImplicitScheme, newton_solve
+from .collocation import TABLEAUX, AbstractImplicitScheme
+from .stage_solve import newton_solve
 
 
 class AbstractConstrainedGauss(AbstractImplicitScheme):
@@ -79,13 +80,13 @@ class AbstractConstrainedGauss(AbstractImplicitScheme):
         def residual(y, _):
             Z = y[: s * n].reshape(s, n)
             L = y[s * n :].reshape(s, k)
-            r, _ = stages(x + Z, L)
+            r, _ = stages(x[None] + Z, L)  # every stage from x
             return jnp.concatenate([(Z - A @ r[:, :n]).reshape(-1), r[:, n:].reshape(-1)])
 
         r0, _ = stage(t, x, jnp.zeros((k,), dtype))
         y0 = jnp.concatenate([(c[:, None] * r0[None, :n]).reshape(-1), jnp.zeros((s * k,), dtype)])
         y, converged = newton_solve(self, residual, y0, None)
-        X = x + y[: s * n].reshape(s, n)
+        X = x[None] + y[: s * n].reshape(s, n)
         L = y[s * n :].reshape(s, k)
         r, U = stages(X, L)
         x_next = x + b @ r[:, :n]

@@ -30,7 +30,7 @@ For ``|Δ|`` below ``√ε_mach (1 + |x|)`` the correction term is dropped (it i
 implicit equation for ``Δ`` is solved from the Euler predictor by the scheme's
 ``iteration`` (default: the simplified Newton with the midpoint matrix
 ``I − ½ ∂k/∂x(x)``, see
-[`sphnn.schemes.collocation.newton_solve`][sphnn.schemes.collocation.newton_solve]), with the
+[`sphnn.schemes.stage_solve.newton_solve`][sphnn.schemes.stage_solve.newton_solve]), with the
 tolerances of
 [`sphnn.schemes.collocation.AbstractImplicitScheme`][sphnn.schemes.collocation.AbstractImplicitScheme].
 """
@@ -44,7 +44,8 @@ import jax
 import jax.numpy as jnp
 
 from ..structure import matvec, rmatvec
-from .collocation import AbstractImplicitScheme, newton_solve, split_increment
+from .collocation import AbstractImplicitScheme, split_increment
+from .stage_solve import newton_solve
 
 
 def discrete_gradient(H, x, x_next):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..structure import PHS
 from ..structured import SeparablePHS
 
 
@@ -35,7 +34,7 @@ def ring_difference_T(v):
 
 
 def agents_ring(N: int = 10, alpha: float = 1.0, beta: float = 0.5, sigma: float = 0.1,
-                length: float | None = None) -> PHS:
+                length: float | None = None) -> SeparablePHS:
     """``N`` agents on a ring, state ``Z = (Q, p) ∈ R^{2N}`` (headways, velocities)::
 
         dQ_n = (p_{n+1} − p_n) dt

@@ -34,12 +34,13 @@ class Dataset(eqx.Module):
       derivatives were obtained, measurement noise, seed, source file).
     """
 
-    t: Float[Array, "N T"]
-    x: Float[Array, "N T n"]
-    dx: Float[Array, "N T n"] | None = None
-    energy: Float[Array, "N T"] | None = None
+    # NumPy arrays too (a file's or a user's): checked here, converted where used.
+    t: Float[Array | np.ndarray, "N T"]
+    x: Float[Array | np.ndarray, "N T n"]
+    dx: Float[Array | np.ndarray, "N T n"] | None = None
+    energy: Float[Array | np.ndarray, "N T"] | None = None
     meta: dict = eqx.field(default_factory=dict)
-    u: Float[Array, "N T m"] | None = None
+    u: Float[Array | np.ndarray, "N T m"] | None = None
 
     def __check_init__(self):
         check_arrays(np.asarray(self.t), np.asarray(self.x),
