@@ -295,6 +295,53 @@ def write_doc(r: dict) -> None:
     write_section("## Scale-out (`bench_scale.py`)", "\n".join(lines) + "\n")
 
 
+def _flat_metrics(d, prefix=""):
+    """The values of a metrics.json, timings left out (they differ run to run)."""
+    if isinstance(d, dict):
+        for k, v in d.items():
+            if "time" in k or "seconds" in k or k.endswith("_s"):
+                continue
+            yield from _flat_metrics(v, f"{prefix}.{k}" if prefix else k)
+    elif isinstance(d, list):
+        for i, v in enumerate(d):
+            yield from _flat_metrics(v, f"{prefix}[{i}]")
+    else:
+        yield prefix, d
+
+
+def compare_runs(a: Path, b: Path) -> dict:
+    """Per experiment: how many metric values two `reproduce` folders hold and
+    how many differ (bitwise; timings excluded)."""
+    out = {}
+    for exp in sorted(x.name for x in a.iterdir() if (x / "metrics.json").exists()):
+        A = dict(_flat_metrics(json.loads((a / exp / "metrics.json").read_text())))
+        fb = b / exp / "metrics.json"
+        B = dict(_flat_metrics(json.loads(fb.read_text()))) if fb.exists() else {}
+        keys = set(A) | set(B)
+        out[exp] = {"values": len(keys), "differ": sum(A.get(k) != B.get(k) for k in keys)}
+    return out
+
+
+def part_reproduce_all(out: Path) -> dict:
+    """`sphnn reproduce all --quick` serially and with `--ray`, one after the
+    other in fresh processes: wall times and a metric-by-metric comparison."""
+    sphnn_cli = Path(sys.executable).parent / "sphnn"
+    res = {"load_start": [round(v, 2) for v in os.getloadavg()[:2]]}
+    for mode, extra in (("serial", []), ("ray", ["--ray"])):
+        t = time.perf_counter()
+        subprocess.run([str(sphnn_cli), "reproduce", "all", "--quick", "--force",
+                        "--out", str(out / mode), *extra], check=True,
+                       stdout=subprocess.DEVNULL)
+        res[f"{mode}_wall_s"] = round(time.perf_counter() - t, 1)
+    res["ratio"] = round(res["serial_wall_s"] / res["ray_wall_s"], 2)
+    cmp = compare_runs(out / "serial", out / "ray")
+    same = [e for e, c in cmp.items() if c["differ"] == 0]
+    res["per_experiment"] = cmp
+    res["identical_metrics"] = (f"{len(same)} of {len(cmp)} experiments identical "
+                                "(every value, timings excluded)")
+    return res
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--paths", type=int, default=10_000_000)
@@ -302,7 +349,16 @@ def main():
     ap.add_argument("--tpaths", type=int, default=1_000_000)
     ap.add_argument("--parts", default=",".join(PARTS))
     ap.add_argument("--child", default=None)
+    ap.add_argument("--reproduce-all", type=Path, default=None, metavar="DIR",
+                    help="time `sphnn reproduce all --quick` serially and under Ray "
+                         "(about 15 min on 2 cores; runs into DIR/serial, DIR/ray)")
     args = ap.parse_args()
+    if args.reproduce_all:
+        results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+        results["fanout_reproduce_all_quick"] = part_reproduce_all(args.reproduce_all)
+        RESULTS.write_text(json.dumps(results, indent=1))
+        write_doc(results)
+        return
     if args.child:
         fn = {"stream": lambda: part_stream(args.paths, args.chunk),
               "throughput": lambda: part_throughput(args.tpaths, args.chunk),
