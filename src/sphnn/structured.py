@@ -176,17 +176,6 @@ class SeparablePHS(AbstractExplicitPHS):
             f = f + self.extra_drift(x)
         return f
 
-    def drift(self, t, x, u=None):
-        """The Itô drift; with additive noise it is the declared drift."""
-        if self._plain():
-            return self.declared_drift(t, x, u)  # constant Σ: no Itô correction
-        return super().drift(t, x, u)
-
-    def stratonovich_drift(self, t, x, u=None):
-        if self._plain():
-            return self.declared_drift(t, x, u)
-        return super().stratonovich_drift(t, x, u)
-
     def euler_step(self, t, x, h, dW, control):
         """``x + b h + Σ ΔW`` computed on the halves and joined once:
         ``(q + h D∇T,  p + h(−Dᵀ∇V − R_p∇T + G_p u) + Σ_p ΔW)``."""

@@ -294,17 +294,6 @@ class NetworkPHS(AbstractExplicitPHS):
             return super().declared_drift(t, x, u)
         return self._join(self._fields(t, x, u, with_input=True)[1])
 
-    def drift(self, t, x, u=None):
-        """The Itô drift; with constant Σ it is the declared drift."""
-        if self._plain():
-            return self.declared_drift(t, x, u)
-        return super().drift(t, x, u)
-
-    def stratonovich_drift(self, t, x, u=None):
-        if self._plain():
-            return self.declared_drift(t, x, u)
-        return super().stratonovich_drift(t, x, u)
-
     def euler_step(self, t, x, h, dW, control):
         """``x + b h + Σ ΔW`` group by group, joined once."""
         if not self._plain():
