@@ -295,7 +295,11 @@ def markdown(res: dict) -> str:
                   "LU per iteration) for comparison. Same tolerance (1e-12): the midpoint "
                   "paths agree with the full Newton's to "
                   f"{rows['midpoint']['max_dx_vs_newton']:.1e}, the balance residuals are "
-                  "the scheme's own.", ""]
+                  "the scheme's own. On a 2-D system the step has no matrix-product kernel "
+                  "(products with at most four inner columns, the Newton matrix and the "
+                  "balance's inner products are fused sums: XLA:CPU runs a tiny batched "
+                  "product as a multi-threaded kernel of its own), and the Newton loop "
+                  "carries each path's last correction, no per-path flags.", ""]
     rg = res.get("ring")
     if rg:
         c = rg["config"]

@@ -10,7 +10,9 @@
 - Gauss–Seidel sweeps of a separable system and one Newton matrix shared by all
   paths give the same steps as the generic solves;
 - gradients of the simplified Newton (custom implicit-function JVP) against
-  finite differences.
+  finite differences;
+- the fused small products (``matmul``, ``rmatvec``, ``inner``) against dense
+  ones, and no matrix-product kernel left in a 2-D implicit step.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import numpy as np
 import pytest
 
 import sphnn
+from sphnn.operators import SMALL, inner, matmul, matvec, rmatvec
 from sphnn.schemes import DiscreteGradient, Gauss2, Midpoint
 from sphnn.structured import SeparablePHS
 from sphnn.systems import agents_ring, agents_ring_initial, duffing
@@ -156,3 +159,23 @@ def test_shared_jacobian_gives_the_same_steps():
     e = sphnn.solve(d, y0, 0.5, 0.05, scheme=dg(), save_every=5)
     assert bool(c.ok.all())
     np.testing.assert_allclose(c.x, e.x, atol=1e-10)
+
+
+@pytest.mark.parametrize("k", [SMALL, SMALL + 1])
+def test_fused_small_products_match_dense(k):
+    A, B, v = (jax.random.normal(jax.random.key(i), shape)
+               for i, shape in enumerate([(3, k), (k, 5), (k,)]))
+    np.testing.assert_allclose(matmul(A, B), np.asarray(A) @ np.asarray(B), rtol=1e-13)
+    np.testing.assert_allclose(rmatvec(A.T, v), np.asarray(A) @ np.asarray(v), rtol=1e-13)
+    np.testing.assert_allclose(matvec(A, v), np.asarray(A) @ np.asarray(v), rtol=1e-13)
+    assert float(inner(v, v)) == pytest.approx(float(np.dot(v, v)), rel=1e-14)
+
+
+@pytest.mark.parametrize("scheme", [Midpoint(), Gauss2(), DiscreteGradient()])
+def test_small_implicit_step_has_no_matrix_product_kernel(scheme):
+    """Vmapped over paths, a product of 2 × 2 matrices is a batched dot that XLA:CPU runs
+    as a multi-threaded kernel of its own (about twice the step's CPU time)."""
+    x0 = jax.random.uniform(jax.random.key(0), (256, 2), minval=-1.5, maxval=1.5)
+    run = jax.jit(lambda x: sphnn.solve(duffing(), x, 1.0, 0.0125, scheme=scheme,
+                                        save_every=16).x)
+    assert " dot(" not in run.lower(x0).compile().as_text()

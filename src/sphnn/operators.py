@@ -34,11 +34,29 @@ def matvec(M, v):
     return M @ v
 
 
+def matmul(A, B):
+    """``A B`` for dense matrices; a product with at most `SMALL` inner columns is
+    written as ``Σ_k A[:, k] B[k, :]`` (vmapped over paths, a batched product of tiny
+    matrices is a slow kernel of its own on XLA:CPU, the sum fuses into its consumer)."""
+    if 0 < A.shape[1] <= SMALL:
+        return sum(A[:, k : k + 1] * B[k : k + 1, :] for k in range(A.shape[1]))
+    return A @ B
+
+
 def rmatvec(M, v):
-    """``Mᵀ v`` for a dense matrix or a lineax operator."""
+    """``Mᵀ v`` for a dense matrix or a lineax operator (at most `SMALL` rows: fused
+    as ``Σ_i M[i, :] v_i``, see `matvec`)."""
     if isinstance(M, lx.AbstractLinearOperator):
         return M.transpose().mv(v)
+    if jnp.ndim(M) == 2 and jnp.ndim(v) == 1 and 0 < M.shape[0] <= SMALL:
+        return sum(M[i, :] * v[i] for i in range(M.shape[0]))
     return M.T @ v
+
+
+def inner(a, b):
+    """``aᵀb`` as one fused reduction (vmapped over paths, ``jnp.vdot`` is a dot
+    kernel of its own on XLA:CPU)."""
+    return jnp.sum(a * b)
 
 
 def as_dense(M) -> Array:

@@ -63,7 +63,7 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 
-from ..operators import matvec, rmatvec
+from ..operators import inner, matmul, matvec, rmatvec
 from ..structured import SeparablePHS
 from .base import AbstractScheme
 from .stage_solve import (
@@ -225,11 +225,11 @@ class AbstractGauss(AbstractImplicitScheme):
             if s == 2:
                 # blocks of M are polynomials in Jk and commute: M⁻¹ = adj(M) S⁻¹ with
                 # S = I − tr(A) Jk + det(A) Jk², one n × n inverse instead of 2n × 2n
-                J2 = Jk @ Jk
+                J2 = matmul(Jk, Jk)
                 S_inv = dense_inverse(eye - (A[0, 0] + A[1, 1]) * Jk
                                        + (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) * J2)
                 adj = [[eye - A[1, 1] * Jk, A[0, 1] * Jk], [A[1, 0] * Jk, eye - A[0, 0] * Jk]]
-                return jnp.block([[blk @ S_inv for blk in row] for row in adj])
+                return jnp.block([[matmul(blk, S_inv) for blk in row] for row in adj])
             return dense_inverse(jnp.eye(s * n, dtype=dtype) - jnp.kron(A, Jk))
 
         update = None
@@ -337,21 +337,21 @@ def _stage_balance(system, t, X, u, f, g, dW):
     for the noise terms)."""
     e = system.grad_H(X)
     Rx = system.R_at(X)
-    out = {"dissipated": -jnp.vdot(e, matvec(Rx, e)) if Rx is not None else jnp.zeros((), X.dtype)}
+    out = {"dissipated": -inner(e, matvec(Rx, e)) if Rx is not None else jnp.zeros((), X.dtype)}
     Gu = jnp.zeros_like(X)
     if system.input_dim:
         Gu = matvec(system.G_at(X), u)
-        out["supplied"] = jnp.vdot(rmatvec(system.G_at(X), e), u)
+        out["supplied"] = inner(rmatvec(system.G_at(X), e), u)
     else:
         out["supplied"] = jnp.zeros((), X.dtype)
     if separable_halves(system):  # f = (J − R)∇H + G u by construction
         out["injected"] = jnp.zeros((), X.dtype)
     else:
-        out["injected"] = jnp.vdot(e, f - system.structure_field(X) - Gu)
-    noise = jnp.vdot(e, g)
+        out["injected"] = inner(e, f - system.structure_field(X) - Gu)
+    noise = inner(e, g)
     _, dWc, _ = split_increment(system, dW)
     if dWc is not None:
-        port = jnp.vdot(e, control_port_noise(system, X, u, dWc))
+        port = inner(e, control_port_noise(system, X, u, dWc))
         out["supplied_noise"] = port
         noise = noise - port
     out["noise"] = noise

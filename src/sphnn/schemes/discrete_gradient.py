@@ -43,7 +43,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ..structure import matvec, rmatvec
+from ..operators import inner, matvec, rmatvec
 from .collocation import AbstractImplicitScheme, split_increment
 from .stage_solve import newton_solve
 
@@ -53,11 +53,11 @@ def discrete_gradient(H, x, x_next):
     delta = x_next - x
     m = 0.5 * (x + x_next)
     e = jax.grad(H)(m)
-    nrm2 = jnp.vdot(delta, delta)
+    nrm2 = inner(delta, delta)
     scale = 1.0 + jnp.linalg.norm(x)
     small = nrm2 <= jnp.finfo(x.dtype).eps * scale**2
     safe = jnp.where(small, 1.0, nrm2)
-    corr = (H(x_next) - H(x) - jnp.vdot(e, delta)) / safe
+    corr = (H(x_next) - H(x) - inner(e, delta)) / safe
     return e + jnp.where(small, 0.0, corr) * delta
 
 
@@ -114,24 +114,24 @@ class DiscreteGradient(AbstractImplicitScheme):
         rhs, (m, u, eb, Reb, a, dWs, dWc, dWn) = self._increment(
             system, t, h, x, dW, control, delta)
         x_next = x + delta
-        ebReb = jnp.vdot(eb, Reb)
+        ebReb = inner(eb, Reb)
         zero = jnp.zeros((), x.dtype)
         aux = {
             "dissipated": -h * ebReb,
-            "injected": h * jnp.vdot(eb, a),
+            "injected": h * inner(eb, a),
             "supplied": zero,
             "noise": zero,
             "converged": converged,
         }
         if system.input_dim:
             ybar = rmatvec(system.G_at(m), eb)
-            aux["supplied"] = h * jnp.vdot(ybar, u)
+            aux["supplied"] = h * inner(ybar, u)
             if dWc is not None:
-                aux["supplied_noise"] = system.control_noise * jnp.vdot(ybar, u * dWc)
+                aux["supplied_noise"] = system.control_noise * inner(ybar, u * dWc)
         noise = zero
         if dWs is not None:
             noise = noise - system.structure_noise * ebReb * dWs
         if dWn is not None:
-            noise = noise + jnp.vdot(eb, matvec(system.noise_at(m), dWn))
+            noise = noise + inner(eb, matvec(system.noise_at(m), dWn))
         aux["noise"] = noise
         return x_next, aux

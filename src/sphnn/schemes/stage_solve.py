@@ -163,13 +163,11 @@ def _max_abs(parts, batched):
     return jnp.max(jnp.stack([jnp.max(jnp.abs(v), axis=axes(v)) for v in parts]), axis=0)
 
 
-def _test(kind, size, k, prev, tol):
-    """``(done, failed)`` of one iterate from the size of its correction."""
-    if kind == "picard":
-        q = size / prev  # the observed contraction ratio (undefined at k = 0)
-        bound = jnp.where((k > 0) & (q < 1), q / (1 - q) * size, jnp.inf)
-        return (bound <= tol) | (size <= 0.01 * tol), (k > 1) & (q >= 1)
-    return size <= tol, ~jnp.isfinite(size)
+def _picard_test(size, k, prev, tol):
+    """``(done, failed)`` of one Picard iterate from the size of its correction."""
+    q = size / prev  # the observed contraction ratio (undefined at k = 0)
+    bound = jnp.where((k > 0) & (q < 1), q / (1 - q) * size, jnp.inf)
+    return (bound <= tol) | (size <= 0.01 * tol), (k > 1) & (q >= 1)
 
 
 def _iterate(fn, jac, y0, args, kind, rtol, atol, max_steps, inverse, update=None,
@@ -247,21 +245,40 @@ def _loop(fn, jac, y0, args, update, batch, kind, rtol, atol, max_steps, inverse
         parts = step(parts)
     # the relative tolerance is scaled by the first iterate (the iterates differ by O(h))
     tol = atol + rtol * _max_abs(parts, batched)
+    zero = jnp.zeros((), jnp.int32)
 
-    def cond(c):
+    def correction(new, parts):
+        return _max_abs([a - b for a, b in zip(new, parts, strict=True)], batched)
+
+    if kind == "simplified":
+        # Newton needs no history: carry each path's last correction and loop while a
+        # finite one exceeds the tolerance (a non-finite path has failed); per-path
+        # flags updated every iteration cost more kernels than a small system's update
+        def cond(c):
+            return (c[1] < max_steps) & jnp.any((c[2] > tol) & (c[2] < jnp.inf))
+
+        def body(c):
+            new = step(c[0])
+            return new, c[1] + 1, correction(new, c[0])
+
+        parts, _, size_ = jax.lax.while_loop(
+            cond, body, (parts, zero, jnp.full(flags, jnp.finfo(y0.dtype).max, y0.dtype)))
+        return join(parts), size_ <= tol
+
+    def picard_cond(c):
         return (c[1] < max_steps) & ~jnp.all(c[2] | c[4])
 
-    def body(c):
+    def picard_body(c):
         parts, k, done, prev, failed = c
         new = step(parts)
-        size_ = _max_abs([a - b for a, b in zip(new, parts, strict=True)], batched)
-        now, bad = _test(kind, size_, k, prev, tol)
+        size_ = correction(new, parts)
+        now, bad = _picard_test(size_, k, prev, tol)
         done = done | (now & ~failed)
         return new, k + 1, done, size_, failed | (bad & ~done)
 
     parts, _, done, _, _ = jax.lax.while_loop(
-        cond, body, (parts, jnp.zeros((), jnp.int32), false,
-                     jnp.full(flags, jnp.inf, y0.dtype), false))
+        picard_cond, picard_body,
+        (parts, zero, false, jnp.full(flags, jnp.inf, y0.dtype), false))
     return join(parts), done
 
 
