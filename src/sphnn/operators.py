@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import lineax as lx
 from jaxtyping import Array
 
-__all__ = ["as_dense", "evaluate", "is_constant", "matvec", "operator_shape", "rmatvec",
-           "to_field"]
+__all__ = ["as_dense", "evaluate", "inner", "is_constant", "matmul", "matvec", "operator_shape",
+           "rmatvec", "to_field"]
 
 
 #: Columns up to which a dense product is written as a sum of scaled columns.
@@ -44,13 +44,10 @@ def matmul(A, B):
 
 
 def rmatvec(M, v):
-    """``Mᵀ v`` for a dense matrix or a lineax operator (at most `SMALL` rows: fused
-    as ``Σ_i M[i, :] v_i``, see `matvec`)."""
+    """``Mᵀ v`` for a dense matrix or a lineax operator (dense: `matvec` of ``Mᵀ``)."""
     if isinstance(M, lx.AbstractLinearOperator):
         return M.transpose().mv(v)
-    if jnp.ndim(M) == 2 and jnp.ndim(v) == 1 and 0 < M.shape[0] <= SMALL:
-        return sum(M[i, :] * v[i] for i in range(M.shape[0]))
-    return M.T @ v
+    return matvec(jnp.asarray(M).T, v)
 
 
 def inner(a, b):

@@ -40,7 +40,7 @@ from typing import ClassVar
 import jax
 import jax.numpy as jnp
 
-from ..structure import as_dense, matvec
+from ..operators import as_dense, inner, matvec
 from .base import AbstractScheme
 from .collocation import TABLEAUX, AbstractImplicitScheme
 from .stage_solve import newton_solve
@@ -104,16 +104,16 @@ def _stage_balance(system, X, lam, u, r, dW):
     n = system.state_dim
     z = jnp.concatenate([system.grad_H(X), lam])
     Rx = system.R_at(X)
-    out = {"dissipated": -jnp.vdot(z, matvec(Rx, z)) if Rx is not None
+    out = {"dissipated": -inner(z, matvec(Rx, z)) if Rx is not None
            else jnp.zeros((), X.dtype)}
     if system.input_dim:
-        out["supplied"] = jnp.vdot(as_dense(system.G_at(X)).T @ z, u)
+        out["supplied"] = inner(as_dense(system.G_at(X)).T @ z, u)
     else:
         out["supplied"] = jnp.zeros((), X.dtype)
-    out["noise"] = (jnp.vdot(z, as_dense(system.noise_at(X)) @ dW) if dW is not None
+    out["noise"] = (inner(z, as_dense(system.noise_at(X)) @ dW) if dW is not None
                     else jnp.zeros((), X.dtype))
     # −λᵀ·(algebraic rows): the work of the multipliers, zero at convergence
-    out["constraint_work"] = (-jnp.vdot(lam, r[n:]) if system.multiplier_dim
+    out["constraint_work"] = (-inner(lam, r[n:]) if system.multiplier_dim
                               else jnp.zeros((), X.dtype))
     return out
 

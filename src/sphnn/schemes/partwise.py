@@ -33,7 +33,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ..structure import matvec
+from ..operators import inner, matvec
 from .collocation import TABLEAUX, AbstractImplicitScheme, Gauss
 
 __all__ = ["PartwiseGauss", "partwise"]
@@ -73,10 +73,10 @@ class PartwiseGauss(AbstractImplicitScheme):
         def composite_terms(Xi, ui, gi):
             e = system.grad_H(Xi)
             Rx = system.R_at(Xi)
-            dis = -jnp.vdot(e, matvec(Rx, e)) if Rx is not None else jnp.zeros((), dtype)
-            sup = jnp.vdot(system.output(0.0, Xi), ui) if system.input_dim else \
+            dis = -inner(e, matvec(Rx, e)) if Rx is not None else jnp.zeros((), dtype)
+            sup = inner(system.output(0.0, Xi), ui) if system.input_dim else \
                 jnp.zeros((), dtype)
-            return dis, sup, jnp.vdot(e, gi)
+            return dis, sup, inner(e, gi)
 
         dis, sup, noi = jax.vmap(composite_terms)(X, U, Gs)
         aux["dissipated"], aux["supplied"] = h * (b @ dis), h * (b @ sup)
@@ -88,7 +88,7 @@ class PartwiseGauss(AbstractImplicitScheme):
                 Rx = part.R_at(xp)
                 Re = matvec(Rx, e) if Rx is not None else jnp.zeros_like(e)
                 own = h * (matvec(part.J_at(xp), e) - Re)
-                return -jnp.vdot(e, Re), jnp.vdot(e, kp - own - gp), jnp.vdot(e, gp)
+                return -inner(e, Re), inner(e, kp - own - gp), inner(e, gp)
 
             pd, pp, pn = jax.vmap(part_terms)(X, K, Gs)
             aux[f"stored[{name}]"] = part.hamiltonian(x_next[a:z_]) - part.hamiltonian(x[a:z_])
