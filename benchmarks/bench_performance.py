@@ -137,6 +137,55 @@ def bench_ring(args) -> dict:
 
 
 # ------------------------------------------------------------ ring midpoint
+def _shift(v, d):
+    """``v_{n+d}`` along the last axis (indices mod N, d = ±1): one pad and a select."""
+    N = v.shape[-1]
+    pad = [(0, 0, 0)] * (v.ndim - 1) + [(-d, d, 0)]
+    wrap = v[..., :1] if d > 0 else v[..., -1:]
+    edge = N - 1 if d > 0 else 0
+    return jnp.where(jnp.arange(N) == edge, wrap, jax.lax.pad(v, jnp.zeros((), v.dtype), pad))
+
+
+def hand_ring(q, p, n, dt, alpha=1.0, tol=1e-12, max_steps=40):
+    """The noise-free undamped ring written directly on ``(P, N)`` arrays: Euler–Maruyama
+    and the implicit midpoint rule by the same Gauss–Seidel Picard iteration on the
+    momentum increments with the same contraction bound and tolerance (the hand-written
+    peers of the library's steps)."""
+    a2, h2 = alpha**2, dt / 2
+    D = lambda v: _shift(v, 1) - v
+    DT = lambda v: _shift(v, -1) - v
+    g = lambda p, Zp: h2 * D(p + Zp)
+    phi = lambda q, Zq: -h2 * a2 * DT(q + Zq)
+    size = lambda a, b: jnp.max(jnp.abs(a - b), axis=-1)
+
+    def em(c, _):
+        q, p = c
+        return (q + dt * D(p), p - dt * a2 * DT(q)), None
+
+    def midpoint(c, _):
+        q, p = c
+        P = q.shape[0]
+
+        def cond(c):
+            _, k, s, prev, scale = c
+            r = s / prev
+            bound = jnp.where(jnp.isfinite(prev) & (r < 1), r / (1 - r) * s, jnp.inf)
+            return (k <= max_steps) & jnp.any(bound > tol + tol * scale)
+
+        def body(c):
+            Zp, k, s, _, _ = c
+            new = phi(q, g(p, Zp))
+            return new, k + 1, size(new, Zp), s, jnp.max(jnp.abs(Zp), axis=-1)
+
+        inf = jnp.full((P,), jnp.inf)
+        Zp = jax.lax.while_loop(cond, body, (phi(q, g(p, 0.0)), 1, inf, inf,
+                                             jnp.zeros((P,))))[0]
+        return (q + 2 * g(p, Zp), p + 2 * Zp), None
+
+    run = lambda step: jax.lax.scan(step, (q, p), None, length=n)[0]
+    return jax.jit(lambda: run(em)), jax.jit(lambda: run(midpoint))
+
+
 def bench_ring_midpoint(args) -> dict:
     N, P, n, dt = args.mid_N, args.mid_paths, args.mid_steps, 0.01
     s = agents_ring(N, beta=0.0, sigma=0.0)
@@ -148,8 +197,17 @@ def bench_ring_midpoint(args) -> dict:
         schemes.pop("midpoint (krylov)")
     fns = {k: (lambda sc=sc: sphnn.solve(s, x0, n * dt, dt, scheme=sc, save_every=n).x)
            for k, sc in schemes.items()}
+    hand_em, hand_mid = hand_ring(x0[:, :N], x0[:, N:], n, dt)
+    fns["euler_maruyama (hand-written scan)"] = hand_em
+    fns["midpoint (hand-written scan)"] = hand_mid
     times = timed(fns, args.mid_rounds)
     rows = {k: dict(v) for k, v in times.items()}
+    end = jnp.concatenate(hand_mid(), axis=1)
+    rows["midpoint (hand-written scan)"]["max_dx_vs_library"] = float(
+        jnp.max(jnp.abs(end - fns["midpoint (picard)"]()[:, -1])))
+    for k in ("euler_maruyama (hand-written scan)", "midpoint (hand-written scan)"):
+        for m in ("wall_s", "cpu_s"):
+            rows[k][f"vs_em_{m[:-2]}"] = times[k][m] / times["euler_maruyama"][m]
     for k, sc in schemes.items():
         if k == "euler_maruyama":
             continue
@@ -337,19 +395,38 @@ def markdown(res: dict) -> str:
             if k == "euler_maruyama":
                 lines.append(f"| {k} | {r['wall_s']:.2f} | {r['cpu_s']:.2f} | 1 | 1 | – | – |")
             else:
+                dH = (f"{r['max_dH_per_step']:.1e} | {r['H_scale']:.3g}"
+                      if "max_dH_per_step" in r else "– | –")
                 lines.append(f"| {k} | {r['wall_s']:.2f} | {r['cpu_s']:.2f} | "
-                             f"{r['vs_em_wall']:.1f} | {r['vs_em_cpu']:.1f} | "
-                             f"{r['max_dH_per_step']:.1e} | {r['H_scale']:.3g} |")
+                             f"{r['vs_em_wall']:.1f} | {r['vs_em_cpu']:.1f} | {dH} |")
+        hand = rows.get("midpoint (hand-written scan)")
+        if hand:
+            lib = rows["midpoint (picard)"]
+            lines += ["", "The library's midpoint costs "
+                      f"{lib['wall_s'] / hand['wall_s']:.2f}× (wall) and "
+                      f"{lib['cpu_s'] / hand['cpu_s']:.2f}× (CPU) the hand-written one, "
+                      "whose end states it matches to "
+                      f"{hand['max_dx_vs_library']:.1e}; the hand-written midpoint costs "
+                      f"{hand['vs_em_wall']:.1f}× the library's Euler–Maruyama (wall), and "
+                      "the hand-written Euler–Maruyama "
+                      f"{rows['euler_maruyama (hand-written scan)']['vs_em_wall']:.2f}×."]
         lines += ["", f"A dense Newton matrix of this system would hold {(2 * c['N']) ** 2:.1e} "
                   "numbers per path; Picard needs none (it stops on the contraction bound "
                   "q/(1 − q)|Δ| ≤ tol, tolerance 1e-12, and reports a step whose iteration "
                   "does not contract), Newton–Krylov uses Jacobian-vector products only. On "
                   "this separable system Picard sweeps the halves Gauss–Seidel fashion from "
-                  "Z = 0 (contraction ≈ (h‖∂f‖/2)², ~1e-4 here): three sweeps and the final "
-                  "stage evaluation, four residuals a step, with the convergence test (a "
-                  "pass over the state) on the last two sweeps only; all paths iterate in "
-                  "one loop (no per-path selects); the balance terms are summed in one pass "
-                  "over the momenta. Euler–Maruyama computes one residual and no balance.", ""]
+                  "Z = 0 (contraction ≈ (h‖∂f‖/2)², ~1e-4 here), iterated on the momentum "
+                  "increments alone (the position increments are explicit in them): three "
+                  "sweeps and one position evaluation, 3.5 residuals a step (the stage "
+                  "increments are K = A⁻¹Z, no field evaluation after the solve), with the "
+                  "convergence test (a pass over the momenta) on the last two sweeps only; "
+                  "all paths iterate in one loop that carries two correction sizes per path "
+                  "(no per-path flags or selects); without an input the supplied power is "
+                  "not evaluated. Euler–Maruyama computes one residual and no balance. The "
+                  "midpoint's own floor on this machine is the hand-written row: seven "
+                  "stencil passes, two reductions and the loop's copy of the carried "
+                  "increments against one fused pass (XLA:CPU fuses neither a reduction nor "
+                  "a second stencil into a sweep's kernel).", ""]
     sj = res.get("shared_jacobian")
     if sj:
         c, rows = sj["config"], sj["rows"]

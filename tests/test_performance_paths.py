@@ -12,7 +12,10 @@
 - gradients of the simplified Newton (custom implicit-function JVP) against
   finite differences;
 - the fused small products (``matmul``, ``rmatvec``, ``inner``) against dense
-  ones, and no matrix-product kernel left in a 2-D implicit step.
+  ones, and no matrix-product kernel left in a 2-D implicit step;
+- the ring's shifts against ``jnp.roll``, and a run without any input leaving out
+  the supplied power (same paths, the ledger closing) while a system's own default
+  control is still supplied.
 """
 
 from __future__ import annotations
@@ -179,3 +182,35 @@ def test_small_implicit_step_has_no_matrix_product_kernel(scheme):
     run = jax.jit(lambda x: sphnn.solve(duffing(), x, 1.0, 0.0125, scheme=scheme,
                                         save_every=16).x)
     assert " dot(" not in run.lower(x0).compile().as_text()
+
+
+def test_ring_shifts_match_roll():
+    from sphnn.systems.agents_ring import ring_difference, ring_difference_T
+    v = jax.random.normal(jax.random.key(10), (3, 7))
+    np.testing.assert_array_equal(jax.vmap(ring_difference)(v), jnp.roll(v, -1, -1) - v)
+    np.testing.assert_array_equal(jax.vmap(ring_difference_T)(v), jnp.roll(v, 1, -1) - v)
+    assert agents_ring(4, beta=0.0).R is None  # no dissipation: no zero operator applied
+
+
+def test_unforced_run_leaves_out_the_supplied_power():
+    # no control and no default control: the input is zero by construction, so the
+    # implicit schemes leave out yᵀu, with the same paths and the ledger still closing;
+    # a system's own default control is still supplied
+    N = 6
+    ring = agents_ring(N, beta=0.3, sigma=0.2)
+    x0 = agents_ring_initial(N)[None] + 0.1 * jax.random.normal(jax.random.key(11), (3, 2 * N))
+    kw = dict(key=jax.random.key(12), save_every=5, scheme=Midpoint(iteration="picard"))
+    free = sphnn.solve(ring, x0, 0.1, 0.01, **kw)
+    zero = sphnn.solve(ring, x0, 0.1, 0.01, control=lambda t, x: jnp.zeros(N), **kw)
+    np.testing.assert_allclose(free.x, zero.x, atol=1e-15)
+    assert not np.any(np.asarray(free.balance["supplied"]))
+    for k in ("dissipated", "noise"):
+        np.testing.assert_allclose(free.balance[k], zero.balance[k], atol=1e-15)
+    assert np.abs(np.asarray(sphnn.energy_ledger(ring, free).residual)).max() < 1e-12
+    d = duffing()  # its own forcing u = 0.2 sin(1.2 t)
+    y0 = jnp.array([[1.0, 0.0]])
+    own = sphnn.solve(d, y0, 1.0, 0.05, scheme=Midpoint())
+    given = sphnn.solve(d, y0, 1.0, 0.05, scheme=Midpoint(),
+                        control=lambda t, x: 0.2 * jnp.sin(1.2 * t))
+    assert np.abs(np.asarray(own.balance["supplied"])).max() > 5e-4
+    np.testing.assert_allclose(own.balance["supplied"], given.balance["supplied"], rtol=1e-12)

@@ -22,7 +22,7 @@ from jaxtyping import Array, Float
 
 from .operators import evaluate
 
-__all__ = ["AbstractPHS"]
+__all__ = ["AbstractPHS", "ZeroInput"]
 
 Matrix = Any  # array, lineax operator, or a callable x -> either
 
@@ -66,3 +66,14 @@ class AbstractPHS(eqx.Module):
             return jnp.zeros((self.input_dim,), dtype=jnp.result_type(x))
         return jnp.reshape(jnp.asarray(self.control(t, x), dtype=jnp.result_type(x)),
                            (self.input_dim,))
+
+
+class ZeroInput(eqx.Module):
+    """The input of a run without any control, ``u(t, x) = 0`` (``m`` inputs):
+    a type of its own so that a scheme can leave out the supplied power
+    ``yᵀu`` (a pass over the state per stage) where it is zero by construction."""
+
+    m: int = eqx.field(static=True)
+
+    def __call__(self, t, x) -> Float[Array, " m_u"]:
+        return jnp.zeros((self.m,), dtype=jnp.result_type(x))

@@ -47,6 +47,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray
 
+from .base import ZeroInput
 from .calculus import correlation_factor
 from .resources import check_time_grid
 from .schemes import AbstractScheme, get_scheme
@@ -262,7 +263,7 @@ def input_function(system, control: Callable | None) -> Callable:
     """The input ``u(t, x) -> (m,)`` a run uses: ``control`` reshaped to the
     port, or the system's default input."""
     if control is None:
-        return system.default_input
+        return ZeroInput(system.input_dim) if system.control is None else system.default_input
     m = system.input_dim
     if m == 0:
         raise ValueError("control given, but the system has no input port G")

@@ -44,10 +44,13 @@ Newton of Optimistix. On a separable system
 ([`sphnn.structured.SeparablePHS`][sphnn.structured.SeparablePHS]) ``"picard"`` sweeps the
 halves Gauss–Seidel fashion from ``Z = 0`` (the position increments ``h D∇T(p)``
 first, then the momenta against them), which squares the contraction rate for the
-cost of one residual. Under ``vmap`` (paths) the iterations of all paths run as one
-loop until the last path has converged (a custom batching rule: no per-path
-selects); ``shared_jacobian=True`` builds one simplified-Newton matrix per step for
-all paths (exact for a linear drift with additive noise). Failure to converge
+cost of one residual. The iteration runs on the momentum increments ``Z^p`` alone
+(the position increments are explicit in them, ``Z^q = A (h D∇T(p + Z^p))``), and
+the stage increments of the converged solve are ``K = A⁻¹Z`` (``X = x + A K``): no
+field evaluation after the solve. Under ``vmap`` (paths) the iterations of all
+paths run as one loop until the last path has converged (a custom batching rule: no
+per-path selects); ``shared_jacobian=True`` builds one simplified-Newton matrix per
+step for all paths (exact for a linear drift with additive noise). Failure to converge
 within ``max_steps`` is reported as ``aux["converged"] = False``, which
 [`sphnn.simulate`][sphnn.simulate.simulate] turns into an error naming the step, time and
 path (``sphnn.solve`` returns it as the path's status).
@@ -63,6 +66,7 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 
+from ..base import ZeroInput
 from ..operators import inner, matmul, matvec, rmatvec
 from ..structured import SeparablePHS
 from .base import AbstractScheme
@@ -236,27 +240,31 @@ class AbstractGauss(AbstractImplicitScheme):
         halves = resolve_iteration(self, s * n) == "picard" and separable_halves(system)
         if halves:
             dq = system.d_q
-            q, p = x[:dq], x[dq:]
+
+            def position(Zp):
+                # Z^q_i = Σ_j a_ij h D∇T(p + Z^p_j): explicit in the momentum increments.
+                # The halves are sliced here, not outside: a slice taken outside the
+                # stage solve is copied into a buffer of its own (two passes a step)
+                Pp = x[None, dq:] + Zp
+                return _combine(A, jnp.stack([h * system.D_mv(system.gradT(Pp[i]))
+                                              for i in range(s)]))
 
             def sweep(parts, _):
-                # Gauss–Seidel over the halves: the q-increment h D∇T(p) needs only p,
-                # so the q-half is updated first and the p-half sees it (rate ~ the
-                # Jacobi rate squared, for the cost of one residual); the halves are
-                # carried apart (joining them each sweep is a copy of the state)
-                _, Zp = parts
-                Pp = p[None] + Zp
-                Zq = _combine(A, jnp.stack([h * system.D_mv(system.gradT(Pp[i]))
-                                            for i in range(s)]))
-                Kp = jnp.stack([_separable_stage(system, ts[i], q + Zq[i], Pp[i], h, dW,
+                # Gauss–Seidel over the halves, iterated on the momentum increments
+                # alone: the position increments are computed from them first and the
+                # momenta see those (rate ~ the Jacobi rate squared for the cost of one
+                # residual); only Z^p is carried (half the state of the loop)
+                (Zp,) = parts
+                Zq, Pp = position(Zp), x[None, dq:] + Zp
+                Kp = jnp.stack([_separable_stage(system, ts[i], x[:dq] + Zq[i], Pp[i], h, dW,
                                                  control)[1] for i in range(s)])
-                return Zq, _combine(A, Kp)
+                return (_combine(A, Kp),)
 
             def split(zflat):
-                Z = zflat.reshape(s, n)
-                return Z[:, :dq], Z[:, dq:]
+                return (zflat.reshape(s, n)[:, dq:],)
 
             def join(parts):
-                return jnp.concatenate(parts, axis=1).reshape(-1)
+                return jnp.concatenate([position(parts[0]), parts[0]], axis=1).reshape(-1)
 
             update = (sweep, split, join)
             z0 = jnp.zeros((s * n,), dtype)  # one sweep from 0 is the Euler predictor
@@ -265,12 +273,15 @@ class AbstractGauss(AbstractImplicitScheme):
             z0 = (c[:, None] * K0[None, :]).reshape(-1)
         z, converged = newton_solve(self, residual, z0, None, jacobian, inverse=True,
                                     update=update)
-        X = x[None, :] + z.reshape(s, n)
+        Z = z.reshape(s, n)
+        X = x[None, :] + Z
         if halves:
-            out = [_separable_stage(system, ts[i], X[i, :dq], X[i, dq:], h, dW, control)
-                   for i in range(s)]
-            K = jnp.stack([jnp.concatenate(o[:2]) for o in out])
-            stage_values = jax.tree.map(lambda *v: jnp.stack(v), *[o[2] for o in out])
+            # K = A⁻¹Z from the converged increments (X = x + A K), no further field
+            # evaluation; the stage inputs and noise from the stages directly
+            K = _combine(jnp.asarray(np.linalg.inv(A_np), dtype), Z)
+            G = system.noise_increment(t, x, dW)  # additive: the same at every stage
+            U = jnp.stack([control(ts[i], X[i]) for i in range(s)])
+            stage_values = (U, (K - G[None]) / h, jnp.broadcast_to(G, (s, n)))
         else:
             K, stage_values = stages(X)
         return X, K, stage_values, converged
@@ -283,7 +294,9 @@ class AbstractGauss(AbstractImplicitScheme):
         X, K, (U, Fs, Gs), converged = self.collocate(system, t, h, x, dW, control)
         x_next = x + _combine(b[None], K)[0]
         balance = _separable_balance if separable_halves(system) else _stage_balance
-        terms = [balance(system, ts[i], X[i], U[i], Fs[i], Gs[i], dW) for i in range(s)]
+        forced = not isinstance(control, ZeroInput)
+        terms = [balance(system, ts[i], X[i], U[i], Fs[i], Gs[i], dW, forced)
+                 for i in range(s)]
         aux = {k: (h if k in _RATES else 1.0) * sum(b[i] * terms[i][k] for i in range(s))
                for k in terms[0]}
         aux["converged"] = converged
@@ -300,7 +313,7 @@ def _separable_stage(system, ti, Q, Pm, h, dW, control):
     fp = -system.DT_mv(eq)
     if system.Rp_mv is not None:
         fp = fp - system.Rp_mv(ep)
-    if system.input_dim:
+    if system.input_dim and not isinstance(control, ZeroInput):
         fp = fp + system.Gp_mv(system.input_value(ti, X, u))
     gp = system.noisep_mv(dW) if system.noisep_mv is not None else jnp.zeros_like(fp)
     f = jnp.concatenate([fq, fp])
@@ -317,29 +330,36 @@ def _combine(A, K):
 _RATES = ("dissipated", "supplied", "injected")
 
 
-def _separable_balance(system, t, X, u, f, g, dW):
+def _separable_balance(system, t, X, u, f, g, dW, forced=True):
     """The stage balance terms (``_stage_balance``) of a separable system
     (`separable_halves`) on the momenta half, where ``R``, ``G`` and ``Σ`` act: one
-    pass over the state for all terms (each separate reduction over a network's
-    state costs about as much as its residual); no injected energy."""
+    pass over the state for the terms present (each separate reduction over a
+    network's state costs about as much as its residual); no injected energy."""
     dq = system.d_q
+    zero = jnp.zeros((), X.dtype)
     ep = system.gradT(X[dq:])
-    zero = jnp.zeros_like(ep)
-    Rep = system.Rp_mv(ep) if system.Rp_mv is not None else zero
-    Gu = system.Gp_mv(system.input_value(t, X, u)) if system.input_dim else zero
-    sums = jnp.sum(jnp.stack([-ep * Rep, ep * Gu, ep * g[dq:]]), axis=-1)
-    return {"dissipated": sums[0], "supplied": sums[1],
-            "injected": jnp.zeros((), X.dtype), "noise": sums[2]}
+    terms = {}
+    if system.Rp_mv is not None:
+        terms["dissipated"] = -ep * system.Rp_mv(ep)
+    if system.input_dim and forced:
+        terms["supplied"] = ep * system.Gp_mv(system.input_value(t, X, u))
+    if system.noisep_mv is not None:
+        terms["noise"] = ep * g[dq:]
+    sums = {}
+    if terms:
+        sums = dict(zip(terms, jnp.sum(jnp.stack(list(terms.values())), axis=-1), strict=True))
+    return {k: sums.get(k, zero) for k in ("dissipated", "supplied", "injected", "noise")}
 
 
-def _stage_balance(system, t, X, u, f, g, dW):
+def _stage_balance(system, t, X, u, f, g, dW, forced=True):
     """Energy rates at one stage (per unit time for the drift terms, per step
-    for the noise terms)."""
+    for the noise terms); ``forced=False``: the input is zero by construction
+    ([`ZeroInput`][sphnn.base.ZeroInput]) and the supplied power is not evaluated."""
     e = system.grad_H(X)
     Rx = system.R_at(X)
     out = {"dissipated": -inner(e, matvec(Rx, e)) if Rx is not None else jnp.zeros((), X.dtype)}
     Gu = jnp.zeros_like(X)
-    if system.input_dim:
+    if system.input_dim and forced:
         Gu = matvec(system.G_at(X), u)
         out["supplied"] = inner(rmatvec(system.G_at(X), e), u)
     else:

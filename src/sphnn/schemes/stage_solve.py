@@ -64,14 +64,17 @@ def newton_solve(scheme, F, y0, args, jacobian=None, inverse=False, update=None)
       matrix of a stage system is ``I − O(h)``, so the identity is the (cheap)
       preconditioner and GMRES converges in a few products.
     - ``"picard"``: fixed-point iteration ``y ← y − F(y)`` stopped by the
-      a-posteriori bound of a contraction, ``|y_k − y*| ≤ q/(1 − q) |y_k − y_{k−1}|``
-      with ``q`` the observed contraction ratio; the step is reported
+      a-posteriori bound of a contraction, ``|y_k − y*| ≤ q/(1 − q) |y_k − y_{k−1}|
+      ≤ atol + rtol |y_{k−1}|`` with ``q`` the observed contraction ratio (tested from
+      the third iterate on, when two corrections are known); the step is reported
       non-convergent when ``q ≥ 1`` (no contraction: the iteration does not
       converge there). One residual a step: the cheapest for non-stiff large
       systems (``h Lip(f) ≪ 1``). ``update = (sweep, split, join)``, when given,
       replaces the map ``y − F(y)`` by ``join(sweep(split(y), args))``, another map
-      with the same fixed point iterated on the parts ``split(y)`` (the Gauss
-      schemes pass a Gauss–Seidel sweep over the halves of a separable system).
+      with the same fixed point iterated on the parts ``split(y)``, which may be
+      fewer unknowns than ``y`` when the rest is explicit in them (the Gauss schemes
+      pass a Gauss–Seidel sweep over the halves of a separable system, iterated on
+      its momentum increments; ``join`` adds the position increments).
     - ``"fixed_point"``: exactly ``max_steps`` Picard iterations differentiated
       through the iterations (kept for training by simulation).
 
@@ -96,7 +99,8 @@ def newton_solve(scheme, F, y0, args, jacobian=None, inverse=False, update=None)
         up = None
         if kind == "picard" and update is not None:
             sweep, split, join = update
-            up = (eqx.filter_closure_convert(sweep, split(y0), args), split, join)
+            up = (eqx.filter_closure_convert(sweep, split(y0), args), split,
+                  eqx.filter_closure_convert(join, split(y0)))
         return implicit_root(fn, jac, y0, args, up, kind=kind, rtol=tol_r, atol=tol_a,
                              max_steps=scheme.max_steps, inverse=inverse,
                              shared=scheme.shared_jacobian)
@@ -163,11 +167,14 @@ def _max_abs(parts, batched):
     return jnp.max(jnp.stack([jnp.max(jnp.abs(v), axis=axes(v)) for v in parts]), axis=0)
 
 
-def _picard_test(size, k, prev, tol):
-    """``(done, failed)`` of one Picard iterate from the size of its correction."""
-    q = size / prev  # the observed contraction ratio (undefined at k = 0)
-    bound = jnp.where((k > 0) & (q < 1), q / (1 - q) * size, jnp.inf)
-    return (bound <= tol) | (size <= 0.01 * tol), (k > 1) & (q >= 1)
+def _picard_test(size, prev, k, tol):
+    """``(done, failed)`` of the ``k``-th Picard iterate from the sizes of its
+    correction and of the one before (``inf`` when there is none): done when the
+    contraction bound is within ``tol``, failed when no contraction is observed
+    from the fourth iterate on."""
+    q = size / prev  # the observed contraction ratio
+    bound = jnp.where(jnp.isfinite(prev) & (q < 1), q / (1 - q) * size, jnp.inf)
+    return (bound <= tol) | (size <= 0.01 * tol), (k > 3) & (q >= 1)
 
 
 def _iterate(fn, jac, y0, args, kind, rtol, atol, max_steps, inverse, update=None,
@@ -236,21 +243,21 @@ def _loop(fn, jac, y0, args, update, batch, kind, rtol, atol, max_steps, inverse
                                           in_axes=(a_up[0], 0, a_args))(sweep, parts, args)
         y0b = y0 if a_y0 == 0 else jnp.broadcast_to(y0, (size, *y0.shape))
         parts, flags = jax.vmap(split)(y0b), (size,)
-        join = jax.vmap(join)
+        if update is None:
+            join = jax.vmap(join)
+        else:  # the closure-converted join carries the batched constants of its closure
+            join_one = join
+            join = lambda pp: jax.vmap(lambda j, q: j(q), in_axes=(a_up[2], 0))(join_one, pp)
     batched = batch is not None
-    false = jnp.zeros(flags, bool)
-    if kind == "picard":
-        # the first iterate is not tested: the contraction bound needs two corrections,
-        # and each test is a pass over the state (as costly as a residual of a network)
-        parts = step(parts)
-    # the relative tolerance is scaled by the first iterate (the iterates differ by O(h))
-    tol = atol + rtol * _max_abs(parts, batched)
     zero = jnp.zeros((), jnp.int32)
 
     def correction(new, parts):
         return _max_abs([a - b for a, b in zip(new, parts, strict=True)], batched)
 
     if kind == "simplified":
+        # the relative tolerance is scaled by the predictor (the iterates differ by O(h))
+        tol = atol + rtol * _max_abs(parts, batched)
+
         # Newton needs no history: carry each path's last correction and loop while a
         # finite one exceeds the tolerance (a non-finite path has failed); per-path
         # flags updated every iteration cost more kernels than a small system's update
@@ -265,21 +272,29 @@ def _loop(fn, jac, y0, args, update, batch, kind, rtol, atol, max_steps, inverse
             cond, body, (parts, zero, jnp.full(flags, jnp.finfo(y0.dtype).max, y0.dtype)))
         return join(parts), size_ <= tol
 
+    # Picard carries each path's last two correction sizes (the contraction bound needs
+    # both) and the size of the iterate the last one was measured from (the scale of
+    # the relative tolerance, taken in the loop: no reduction of its own before it); it
+    # loops while a path is neither converged nor failed (per-path flags updated every
+    # iteration cost more kernels than the sizes). The first iterate is not tested: the
+    # bound needs two corrections, and each is a pass over the state.
+    def picard_test(c):
+        _, k, size_, prev, scale = c
+        return _picard_test(size_, prev, k, atol + rtol * scale)
+
     def picard_cond(c):
-        return (c[1] < max_steps) & ~jnp.all(c[2] | c[4])
+        done, failed = picard_test(c)
+        return (c[1] <= max_steps) & jnp.any(~done & ~failed)
 
     def picard_body(c):
-        parts, k, done, prev, failed = c
+        parts, k, size_, _, _ = c
         new = step(parts)
-        size_ = correction(new, parts)
-        now, bad = _picard_test(size_, k, prev, tol)
-        done = done | (now & ~failed)
-        return new, k + 1, done, size_, failed | (bad & ~done)
+        return new, k + 1, correction(new, parts), size_, _max_abs(parts, batched)
 
-    parts, _, done, _, _ = jax.lax.while_loop(
-        picard_cond, picard_body,
-        (parts, zero, false, jnp.full(flags, jnp.inf, y0.dtype), false))
-    return join(parts), done
+    inf = jnp.full(flags, jnp.inf, y0.dtype)
+    c = jax.lax.while_loop(picard_cond, picard_body, (step(parts), jnp.ones((), jnp.int32),
+                                                      inf, inf, jnp.zeros_like(inf)))
+    return join(c[0]), picard_test(c)[0]
 
 
 @eqx.filter_custom_jvp

@@ -9,18 +9,20 @@ from ..structured import SeparablePHS
 
 
 def _next(v):
-    """``v_{n+1}`` (indices mod N) as two padded slices: XLA fuses a pad into the
-    consumer's loop, where ``jnp.roll``'s concatenation is a pass of its own."""
-    zero = jnp.zeros((), v.dtype)
+    """``v_{n+1}`` (indices mod N): the shifted interior as one pad and the wrapped
+    entry as a select. XLA fuses both into the consumer's loop, where ``jnp.roll``'s
+    concatenation is a pass of its own and a second pad for the wrapped entry is
+    materialised as a state-sized array (one more pass per stencil)."""
     N = v.shape[-1]
-    return jax.lax.pad(v, zero, [(-1, 1, 0)]) + jax.lax.pad(v[:1], zero, [(N - 1, 0, 0)])
+    shifted = jax.lax.pad(v, jnp.zeros((), v.dtype), [(-1, 1, 0)])
+    return jnp.where(jnp.arange(N) == N - 1, v[0], shifted)
 
 
 def _prev(v):
-    """``v_{n−1}`` (indices mod N)."""
-    zero = jnp.zeros((), v.dtype)
+    """``v_{n−1}`` (indices mod N), as `_next`."""
     N = v.shape[-1]
-    return jax.lax.pad(v, zero, [(1, -1, 0)]) + jax.lax.pad(v[-1:], zero, [(0, N - 1, 0)])
+    shifted = jax.lax.pad(v, jnp.zeros((), v.dtype), [(1, -1, 0)])
+    return jnp.where(jnp.arange(N) == 0, v[-1], shifted)
 
 
 def ring_difference(v):
@@ -42,8 +44,8 @@ def agents_ring(N: int = 10, alpha: float = 1.0, beta: float = 0.5, sigma: float
 
     i.e. ``H = Σ (αQ_n)²/2 + Σ p_n²/2``, ``J = [[0, D], [−Dᵀ, 0]]``,
     ``R = [[0, 0], [0, β DᵀD]]``, ``Σ = [0; σ I]``, ``G = [0; I]`` (a force on
-    each agent). J, R, G and Σ are ``lineax`` operators built from ``jnp.roll``:
-    no 2N×2N matrix exists, so N = 10⁴ runs. ``Σ Q_n`` is conserved on every
+    each agent). J, R, G and Σ are matrix-free ``lineax`` operators (shifted
+    slices): no 2N×2N matrix exists, so N = 10⁴ runs. ``Σ Q_n`` is conserved on every
     path and the mean velocity is a Brownian motion with variance ``σ² t / N``.
     ``length`` (the ring length, ``Σ Q_n``) only sets the default initial state.
     (The paper's ``U'(Q_{n−q})`` is read as ``U'(Q_{n−1})``.)
@@ -62,7 +64,7 @@ def agents_ring(N: int = 10, alpha: float = 1.0, beta: float = 0.5, sigma: float
     return SeparablePHS(
         lambda Q: 0.5 * a2 * jnp.sum(Q**2), lambda p: 0.5 * jnp.sum(p**2),
         ring_difference, ring_difference_T,
-        N, N, R_p=damping, G_p=lambda w: w, input_dim=N,
+        N, N, R_p=damping if beta else None, G_p=lambda w: w, input_dim=N,
         noise_p=(lambda w: sigma * w) if sigma else None, noise_dim=N if sigma else 0,
         grad_V=lambda Q: a2 * Q, grad_T=lambda p: p, name="agents_ring",
         params=dict(N=N, alpha=alpha, beta=beta, sigma=sigma, length=length))
