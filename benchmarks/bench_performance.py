@@ -16,7 +16,8 @@ process CPU time are both reported, with the load average at start and end):
 * **ring midpoint**: the implicit midpoint rule (Picard iteration with the
   contraction bound, and matrix-free Newton–Krylov) on the noise-free undamped
   ``agents_ring(10⁴)`` against Euler–Maruyama on the same system, and the
-  largest ``|ΔH|`` per step.
+  largest ``|ΔH|`` per step; both also hand-written on ``(P, N)`` arrays
+  (:func:`hand_ring`, the same iteration and tolerance) as the peers.
 
 Results: ``benchmarks/results/performance.json`` and the section
 "## Performance: structured networks and implicit schemes" of
