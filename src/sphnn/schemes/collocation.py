@@ -256,8 +256,8 @@ class AbstractGauss(AbstractImplicitScheme):
                 # residual); only Z^p is carried (half the state of the loop)
                 (Zp,) = parts
                 Zq, Pp = position(Zp), x[None, dq:] + Zp
-                Kp = jnp.stack([_separable_stage(system, ts[i], x[:dq] + Zq[i], Pp[i], h, dW,
-                                                 control)[1] for i in range(s)])
+                Kp = jnp.stack([_momentum_increment(system, ts[i], x[:dq] + Zq[i], Pp[i], h,
+                                                    dW, control) for i in range(s)])
                 return (_combine(A, Kp),)
 
             def split(zflat):
@@ -303,22 +303,16 @@ class AbstractGauss(AbstractImplicitScheme):
         return x_next, aux
 
 
-def _separable_stage(system, ti, Q, Pm, h, dW, control):
-    """One stage of a separable system on its halves (see `separable_halves`):
-    ``(h D∇T(p), h(−Dᵀ∇V(q) − R_p∇T(p) + G_p u) + Σ_p ΔW, (u, f, BΔW))``."""
-    X = jnp.concatenate([Q, Pm])
-    u = control(ti, X)
-    eq, ep = system.gradV(Q), system.gradT(Pm)
-    fq = system.D_mv(ep)
-    fp = -system.DT_mv(eq)
+def _momentum_increment(system, ti, Q, Pm, h, dW, control):
+    """The momentum increment of one stage of a separable system on its halves (see
+    `separable_halves`), ``h(−Dᵀ∇V(q) − R_p∇T(p) + G_p u) + Σ_p ΔW``; the position
+    increment ``h D∇T(p)`` depends on the momenta only."""
+    fp = -system.DT_mv(system.gradV(Q))
     if system.Rp_mv is not None:
-        fp = fp - system.Rp_mv(ep)
+        fp = fp - system.Rp_mv(system.gradT(Pm))
     if system.input_dim and not isinstance(control, ZeroInput):
-        fp = fp + system.Gp_mv(system.input_value(ti, X, u))
-    gp = system.noisep_mv(dW) if system.noisep_mv is not None else jnp.zeros_like(fp)
-    f = jnp.concatenate([fq, fp])
-    g = jnp.concatenate([jnp.zeros_like(fq), gp])
-    return h * fq, h * fp + gp, (u, f, g)
+        fp = fp + system.Gp_mv(control(ti, jnp.concatenate([Q, Pm])))
+    return h * fp + (system.noisep_mv(dW) if system.noisep_mv is not None else 0.0)
 
 
 def _combine(A, K):
