@@ -187,6 +187,30 @@ def hand_ring(q, p, n, dt, alpha=1.0, tol=1e-12, max_steps=40):
     return jax.jit(lambda: run(em)), jax.jit(lambda: run(midpoint))
 
 
+def hand_ring_floor(q, p, n, dt, sweeps, alpha=1.0):
+    """The leanest implicit midpoint of the noise-free undamped ring: its linearity used
+    (``H`` quadratic, ``J`` constant: the midpoint momenta solve ``(I + εL) p̄ = b`` with
+    ``L = DᵀD`` the ring Laplacian, ``ε = (αh/2)²``, ``b = p − (h/2)α² DᵀQ``) and a fixed
+    number of Richardson sweeps ``p̄ ← b − εLp̄`` from ``p̄ = b`` with no convergence test;
+    then ``Q' = Q + h D p̄``, ``p' = 2p̄ − p``. No general midpoint can do less: it needs
+    the same sweeps and must also test them. Returns the run of ``n`` steps and one step."""
+    a2, eps = alpha**2, (alpha * dt / 2) ** 2
+    D = lambda v: _shift(v, 1) - v
+    DT = lambda v: _shift(v, -1) - v
+
+    def step(c, _=None):
+        q, p = c
+        b = p - dt / 2 * a2 * DT(q)
+        pb = jax.lax.fori_loop(
+            0, sweeps, lambda _, v: b - eps * (2 * v - _shift(v, 1) - _shift(v, -1)), b)
+        return (q + dt * D(pb), 2 * pb - p), None
+
+    return jax.jit(lambda: jax.lax.scan(step, (q, p), None, length=n)[0]), jax.jit(step)
+
+
+FLOOR = "midpoint floor (hand-written: linear solve, 3 sweeps, no test)"
+
+
 def bench_ring_midpoint(args) -> dict:
     N, P, n, dt = args.mid_N, args.mid_paths, args.mid_steps, 0.01
     s = agents_ring(N, beta=0.0, sigma=0.0)
@@ -201,12 +225,22 @@ def bench_ring_midpoint(args) -> dict:
     hand_em, hand_mid = hand_ring(x0[:, :N], x0[:, N:], n, dt)
     fns["euler_maruyama (hand-written scan)"] = hand_em
     fns["midpoint (hand-written scan)"] = hand_mid
+    floors = {k: hand_ring_floor(x0[:, :N], x0[:, N:], n, dt, k) for k in (2, 3)}
+    fns[FLOOR] = floors[3][0]
     times = timed(fns, args.mid_rounds)
     rows = {k: dict(v) for k, v in times.items()}
+    for k, (_, one) in floors.items():
+        c, E = (x0[:, :N], x0[:, N:]), []
+        for _ in range(11):
+            E.append(0.5 * jnp.sum(c[0] ** 2, axis=1) + 0.5 * jnp.sum(c[1] ** 2, axis=1))
+            c = one(c)[0]
+        rows[FLOOR][f"max_dH_per_step_{k}_sweeps"] = float(
+            jnp.max(jnp.abs(jnp.diff(jnp.stack(E), axis=0))))
+    rows[FLOOR]["H_scale"] = float(jnp.max(E[0]))
     end = jnp.concatenate(hand_mid(), axis=1)
     rows["midpoint (hand-written scan)"]["max_dx_vs_library"] = float(
         jnp.max(jnp.abs(end - fns["midpoint (picard)"]()[:, -1])))
-    for k in ("euler_maruyama (hand-written scan)", "midpoint (hand-written scan)"):
+    for k in ("euler_maruyama (hand-written scan)", "midpoint (hand-written scan)", FLOOR):
         for m in ("wall_s", "cpu_s"):
             rows[k][f"vs_em_{m[:-2]}"] = times[k][m] / times["euler_maruyama"][m]
     for k, sc in schemes.items():
@@ -396,8 +430,8 @@ def markdown(res: dict) -> str:
             if k == "euler_maruyama":
                 lines.append(f"| {k} | {r['wall_s']:.2f} | {r['cpu_s']:.2f} | 1 | 1 | – | – |")
             else:
-                dH = (f"{r['max_dH_per_step']:.1e} | {r['H_scale']:.3g}"
-                      if "max_dH_per_step" in r else "– | –")
+                d = r.get("max_dH_per_step", r.get("max_dH_per_step_3_sweeps"))
+                dH = f"{d:.1e} | {r['H_scale']:.3g}" if d is not None else "– | –"
                 lines.append(f"| {k} | {r['wall_s']:.2f} | {r['cpu_s']:.2f} | "
                              f"{r['vs_em_wall']:.1f} | {r['vs_em_cpu']:.1f} | {dH} |")
         hand = rows.get("midpoint (hand-written scan)")
@@ -411,6 +445,22 @@ def markdown(res: dict) -> str:
                       f"{hand['vs_em_wall']:.1f}× the library's Euler–Maruyama (wall), and "
                       "the hand-written Euler–Maruyama "
                       f"{rows['euler_maruyama (hand-written scan)']['vs_em_wall']:.2f}×."]
+        fl = rows.get(FLOOR)
+        if fl:
+            lib = rows["midpoint (picard)"]
+            lines += ["", "*The floor row* is the leanest midpoint of this ring there is: "
+                      "written knowing that the system is linear (the midpoint momenta solve "
+                      "(I + εL) p̄ = b with L the ring Laplacian, b from one stencil of the "
+                      "state), three Richardson sweeps p̄ ← b − εLp̄ and no convergence test. "
+                      "Three sweeps are the fewest that keep |ΔH| at round-off: with two, "
+                      f"|ΔH| per step is {fl['max_dH_per_step_2_sweeps']:.1e} (three: "
+                      f"{fl['max_dH_per_step_3_sweeps']:.1e}). A midpoint for a general "
+                      "(nonlinear) system cannot precompute b, and it must test its sweeps "
+                      "(a reduction and a kept copy of the last iterate). Target ≤ 5× "
+                      f"Euler–Maruyama: the library's midpoint {lib['vs_em_wall']:.1f}× (wall), "
+                      f"{lib['vs_em_cpu']:.1f}× (CPU), "
+                      f"{'met' if lib['vs_em_wall'] <= 5 else 'not met'}; the floor "
+                      f"{fl['vs_em_wall']:.1f}× (wall), {fl['vs_em_cpu']:.1f}× (CPU)."]
         lines += ["", f"A dense Newton matrix of this system would hold {(2 * c['N']) ** 2:.1e} "
                   "numbers per path; Picard needs none (it stops on the contraction bound "
                   "q/(1 − q)|Δ| ≤ tol, tolerance 1e-12, and reports a step whose iteration "
@@ -424,10 +474,10 @@ def markdown(res: dict) -> str:
                   "all paths iterate in one loop that carries two correction sizes per path "
                   "(no per-path flags or selects); without an input the supplied power is "
                   "not evaluated. Euler–Maruyama computes one residual and no balance. The "
-                  "midpoint's own floor on this machine is the hand-written row: seven "
-                  "stencil passes, two reductions and the loop's copy of the carried "
-                  "increments against one fused pass (XLA:CPU fuses neither a reduction nor "
-                  "a second stencil into a sweep's kernel).", ""]
+                  "hand-written midpoint row is this iteration without the library around "
+                  "it: seven stencil passes, two reductions and the loop's copy of the "
+                  "carried increments against one fused pass (XLA:CPU fuses neither a "
+                  "reduction nor a second stencil into a sweep's kernel).", ""]
     sj = res.get("shared_jacobian")
     if sj:
         c, rows = sj["config"], sj["rows"]

@@ -70,3 +70,14 @@ def test_simulation_matches_agents_ring():
     c = sphnn.solve(sphnn.systems.agents_ring(30), x0, 0.5, 0.01, key=key, n_paths=4,
                     save_every=10).x
     assert float(jnp.max(jnp.abs(a - c))) < 1e-13
+
+
+def test_cyclic_shifts_match_roll():
+    # every offset of a band, d ≡ ±1 (one pad and a select) and any other (two pads),
+    # on copies with and without per-copy components
+    from sphnn.structured_network import _shift
+    for N in (2, 3, 7):
+        for shape in ((N,), (N, 3)):
+            y = jax.random.normal(jax.random.key(N), shape)
+            for d in range(-N - 1, 2 * N + 1):
+                np.testing.assert_array_equal(_shift(y, d), jnp.roll(y, -d, axis=0))

@@ -63,14 +63,22 @@ def _small_matmul(V, A, transpose=False):
 
 
 def _shift(y, d: int):
-    """``y[(r + d) mod N]`` along the first axis as two padded slices (fused
-    into the consumer's loop)."""
+    """``y[(r + d) mod N]`` along the first axis. For ``d ≡ ±1`` the shifted interior
+    is one pad and the wrapped row a select, both fused into the consumer's loop; a
+    second pad for the wrapped rows (any other ``d``) XLA:CPU materialises as an
+    array of its own (one more pass over it)."""
     N = y.shape[0]
     d %= N
     if d == 0:
         return y
     zero = jnp.zeros((), y.dtype)
     rest = [(0, 0, 0)] * (y.ndim - 1)
+    if d in (1, N - 1):
+        e = 1 if d == 1 else -1
+        edge = N - 1 if e == 1 else 0
+        row = jnp.arange(N).reshape(N, *([1] * (y.ndim - 1)))
+        return jnp.where(row == edge, y[(edge + e) % N],
+                         jax.lax.pad(y, zero, [(-e, e, 0), *rest]))
     return (jax.lax.pad(y, zero, [(-d, d, 0), *rest])
             + jax.lax.pad(y[:d], zero, [(N - d, 0, 0), *rest]))
 
