@@ -254,17 +254,18 @@ class AbstractGauss(AbstractImplicitScheme):
                 # alone: the position increments are computed from them first and the
                 # momenta see those (rate ~ the Jacobi rate squared for the cost of one
                 # residual); only Z^p is carried (half the state of the loop)
-                (Zp,) = parts
+                Zp = parts[0].reshape(s, n - dq)
                 Zq, Pp = position(Zp), x[None, dq:] + Zp
                 Kp = jnp.stack([_momentum_increment(system, ts[i], x[:dq] + Zq[i], Pp[i], h,
                                                     dW, control) for i in range(s)])
-                return (_combine(A, Kp),)
+                return (_combine(A, Kp).reshape(-1),)
 
             def split(zflat):
-                return (zflat.reshape(s, n)[:, dq:],)
+                return (zflat.reshape(s, n)[:, dq:].reshape(-1),)
 
             def join(parts):
-                return jnp.concatenate([position(parts[0]), parts[0]], axis=1).reshape(-1)
+                Zp = parts[0].reshape(s, n - dq)
+                return jnp.concatenate([position(Zp), Zp], axis=1).reshape(-1)
 
             update = (sweep, split, join)
             z0 = jnp.zeros((s * n,), dtype)  # one sweep from 0 is the Euler predictor
