@@ -65,7 +65,7 @@ def newton_solve(scheme, F, y0, args, jacobian=None, inverse=False, update=None)
       preconditioner and GMRES converges in a few products.
     - ``"picard"``: fixed-point iteration ``y ← y − F(y)`` stopped by the
       a-posteriori bound of a contraction, ``|y_k − y*| ≤ q/(1 − q) |y_k − y_{k−1}|
-      ≤ atol + rtol |y_{k−1}|`` with ``q`` the observed contraction ratio (tested from
+      ≤ atol + rtol |y_1|`` with ``q`` the observed contraction ratio (tested from
       the third iterate on, when two corrections are known); the step is reported
       non-convergent when ``q ≥ 1`` (no contraction: the iteration does not
       converge there). One residual a step: the cheapest for non-stiff large
@@ -273,27 +273,28 @@ def _loop(fn, jac, y0, args, update, batch, kind, rtol, atol, max_steps, inverse
         return join(parts), size_ <= tol
 
     # Picard carries each path's last two correction sizes (the contraction bound needs
-    # both) and the size of the iterate the last one was measured from (the scale of
-    # the relative tolerance, taken in the loop: no reduction of its own before it); it
-    # loops while a path is neither converged nor failed (per-path flags updated every
-    # iteration cost more kernels than the sizes). The first iterate is not tested: the
-    # bound needs two corrections, and each is a pass over the state.
+    # both) and loops while a path is neither converged nor failed (per-path flags
+    # updated every iteration cost more kernels than the sizes). The relative tolerance
+    # is scaled by the first iterate, once (a reduction in every trip is a pass over the
+    # state). The first iterate is not tested: the bound needs two corrections.
+    first = step(parts)
+    tol = atol + rtol * _max_abs(first, batched)
+
     def picard_test(c):
-        _, k, size_, prev, scale = c
-        return _picard_test(size_, prev, k, atol + rtol * scale)
+        _, k, size_, prev = c
+        return _picard_test(size_, prev, k, tol)
 
     def picard_cond(c):
         done, failed = picard_test(c)
         return (c[1] <= max_steps) & jnp.any(~done & ~failed)
 
     def picard_body(c):
-        parts, k, size_, _, _ = c
+        parts, k, size_, _ = c
         new = step(parts)
-        return new, k + 1, correction(new, parts), size_, _max_abs(parts, batched)
+        return new, k + 1, correction(new, parts), size_
 
     inf = jnp.full(flags, jnp.inf, y0.dtype)
-    c = jax.lax.while_loop(picard_cond, picard_body, (step(parts), jnp.ones((), jnp.int32),
-                                                      inf, inf, jnp.zeros_like(inf)))
+    c = jax.lax.while_loop(picard_cond, picard_body, (first, jnp.ones((), jnp.int32), inf, inf))
     return join(c[0]), picard_test(c)[0]
 
 
