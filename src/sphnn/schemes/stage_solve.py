@@ -274,9 +274,10 @@ def _loop(fn, jac, y0, args, update, batch, kind, rtol, atol, max_steps, inverse
 
     # Picard carries each path's last two correction sizes (the contraction bound needs
     # both) and loops while a path is neither converged nor failed (per-path flags
-    # updated every iteration cost more kernels than the sizes). The relative tolerance
-    # is scaled by the first iterate, once (a reduction in every trip is a pass over the
-    # state). The first iterate is not tested: the bound needs two corrections.
+    # updated every iteration cost more kernels than the sizes). The size of the first
+    # iterate scales the relative tolerance, once (a reduction in every trip is a pass
+    # over the state); from a zero start (the Gauss–Seidel sweeps) it is also the first
+    # correction, and XLA computes the two as one.
     first = step(parts)
     tol = atol + rtol * _max_abs(first, batched)
 
@@ -294,7 +295,8 @@ def _loop(fn, jac, y0, args, update, batch, kind, rtol, atol, max_steps, inverse
         return new, k + 1, correction(new, parts), size_
 
     inf = jnp.full(flags, jnp.inf, y0.dtype)
-    c = jax.lax.while_loop(picard_cond, picard_body, (first, jnp.ones((), jnp.int32), inf, inf))
+    c = jax.lax.while_loop(picard_cond, picard_body,
+                           (first, jnp.ones((), jnp.int32), correction(first, parts), inf))
     return join(c[0]), picard_test(c)[0]
 
 
