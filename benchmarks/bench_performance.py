@@ -167,20 +167,21 @@ def hand_ring(q, p, n, dt, alpha=1.0, tol=1e-12, max_steps=40):
         q, p = c
         P = q.shape[0]
 
+        first = phi(q, g(p, 0.0))
+        s1 = jnp.max(jnp.abs(first), axis=-1)  # the first correction and the tolerance scale
+
         def cond(c):
-            _, k, s, prev, scale = c
+            _, k, s, prev = c
             r = s / prev
             bound = jnp.where(jnp.isfinite(prev) & (r < 1), r / (1 - r) * s, jnp.inf)
-            return (k <= max_steps) & jnp.any(bound > tol + tol * scale)
+            return (k <= max_steps) & jnp.any(bound > tol + tol * s1)
 
         def body(c):
-            Zp, k, s, _, _ = c
+            Zp, k, s, _ = c
             new = phi(q, g(p, Zp))
-            return new, k + 1, size(new, Zp), s, jnp.max(jnp.abs(Zp), axis=-1)
+            return new, k + 1, size(new, Zp), s
 
-        inf = jnp.full((P,), jnp.inf)
-        Zp = jax.lax.while_loop(cond, body, (phi(q, g(p, 0.0)), 1, inf, inf,
-                                             jnp.zeros((P,))))[0]
+        Zp = jax.lax.while_loop(cond, body, (first, 1, s1, jnp.full((P,), jnp.inf)))[0]
         return (q + 2 * g(p, Zp), p + 2 * Zp), None
 
     run = lambda step: jax.lax.scan(step, (q, p), None, length=n)[0]

@@ -93,6 +93,16 @@ def test_train_help_shows_data_defaults():
     assert "<bool>" not in centred  # a flag pair shows no type
 
 
+@pytest.mark.parametrize("command", [[], ["simulate"], ["demo"], ["reproduce"], ["passivity"],
+                                     ["train"], ["evaluate"], ["control"], ["systems"]])
+def test_flags_are_shown_without_a_value(command):
+    res = runner.invoke(app, [*command, "--help"], env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    assert "<bool>" not in res.output
+    if command not in ([], ["systems"]):
+        assert "<str>" in res.output or "<int>" in res.output  # the other options keep theirs
+
+
 @pytest.mark.slow  # the paper's dd loss from the CLI; CI trains the default (ekf) in test_tutorial
 def test_sphnn_training_from_cli_reports_sigma(tmp_path):
     out = tmp_path / "s"

@@ -15,7 +15,28 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+
+class _BareFlags:
+    """Flags shown without a value: Typer ≥ 0.29 prints ``<bool>`` beside every flag
+    (``--force <bool>``), as if it took one."""
+
+    def get_params(self, ctx):
+        params = super().get_params(ctx)
+        for p in params:
+            if getattr(p, "is_flag", False):
+                p.metavar = ""
+        return params
+
+
+class Command(_BareFlags, typer.core.TyperCommand):
+    """A ``sphnn`` command (its flags shown bare)."""
+
+
+class _Group(_BareFlags, typer.core.TyperGroup):
+    pass
+
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, cls=_Group,
                   help="Stochastic port-Hamiltonian systems and port-Hamiltonian neural networks.")
 console = Console(stderr=True)
 out = Console()
@@ -136,7 +157,7 @@ def parse_settings(settings: list[str] | None, *, flag: str = "--set") -> dict:
     return params
 
 
-@app.command()
+@app.command(cls=Command)
 def systems():
     """List the reference systems and their parameters."""
     from . import systems as registry
@@ -157,7 +178,7 @@ def _scheme_names() -> str:
     return ", ".join(sorted(SCHEMES))
 
 
-@app.command()
+@app.command(cls=Command)
 @user_errors
 def simulate(
     system: str = typer.Argument(..., help="a name from `sphnn systems`"),
@@ -255,7 +276,7 @@ def _parse_state(text: str, n: int):
     return jnp.asarray(x, dtype=jnp.zeros(()).dtype)
 
 
-@app.command()
+@app.command(cls=Command)
 @user_errors
 def demo(
     out_dir: Path = typer.Option(Path("sphnn-demo"), "--out", help="output folder"),
@@ -294,7 +315,7 @@ def demo(
     out.print(f"report: {r['index']} ({r['wall_time_s']:.0f} s)")
 
 
-@app.command()
+@app.command(cls=Command)
 @user_errors
 def reproduce(
     name: str = typer.Argument(..., help="mass-spring, undamped, arm, duffing, passivity, agents"
@@ -332,7 +353,7 @@ def reproduce(
 
 
 
-@app.command()
+@app.command(cls=Command)
 @user_errors
 def passivity(
     file: Path = typer.Argument(..., help="a trajectory .npz written by `sphnn simulate`"),
@@ -377,7 +398,7 @@ def _train_help() -> str:
             "optional dx, energy, u): " + CSV_LAYOUT)
 
 
-@app.command(help=_train_help())
+@app.command(cls=Command, help=_train_help())
 @user_errors
 def train(
     system: str | None = typer.Option(None, "--system", help="a name from `sphnn systems`"),
@@ -419,7 +440,7 @@ def train(
                                      "(default: 1 centred, 100 uncentred)"),
     alpha: float = typer.Option(1e-5, "--alpha", help="α (ℓ1 on Σ) of the drift-diffusion loss"),
     lam_e: float = typer.Option(1.0, "--lam-e", help="λ_E of the VER loss"),
-    centred: bool = typer.Option(True, "--centred/--no-centred", metavar="",  # a flag: no <bool>
+    centred: bool = typer.Option(True, "--centred/--no-centred",
                                  help="centred (unbiased) drift-diffusion loss, or the paper's"),
     dissipation: str | None = typer.Option(
         None, "--dissipation",
@@ -523,7 +544,7 @@ def train(
     _metrics_table(f"test metrics ({out_dir})", metrics_rows(metrics))
 
 
-@app.command()
+@app.command(cls=Command)
 @user_errors
 def evaluate(
     directory: Path = typer.Argument(..., help="a folder written by `sphnn train`"),
@@ -587,7 +608,7 @@ def _metrics_table(title, rows):
 
 from .cli_control import register as _register_control  # noqa: E402
 
-_register_control(app, user_errors, parse_settings, console, out)
+_register_control(app, user_errors, parse_settings, console, out, Command)
 
 
 def main():  # pragma: no cover

@@ -8,10 +8,11 @@ from pathlib import Path
 import typer
 
 
-def register(app: typer.Typer, user_errors, parse_settings, console, out) -> None:
-    """Add the ``control`` command to ``app`` (called by `sphnn.cli`)."""
+def register(app: typer.Typer, user_errors, parse_settings, console, out, command) -> None:
+    """Add the ``control`` command (of class ``command``) to ``app`` (called by
+    `sphnn.cli`)."""
 
-    @app.command()
+    @app.command(cls=command)
     @user_errors
     def control(
         system: str = typer.Argument(..., help="a name from `sphnn systems`"),
