@@ -470,15 +470,17 @@ def markdown(res: dict) -> str:
                   "Z = 0 (contraction ≈ (h‖∂f‖/2)², ~1e-4 here), iterated on the momentum "
                   "increments alone (the position increments are explicit in them): three "
                   "sweeps and one position evaluation, 3.5 residuals a step (the stage "
-                  "increments are K = A⁻¹Z, no field evaluation after the solve), with the "
-                  "convergence test (a pass over the momenta) on the last two sweeps only; "
-                  "all paths iterate in one loop that carries two correction sizes per path "
-                  "(no per-path flags or selects); without an input the supplied power is "
-                  "not evaluated. Euler–Maruyama computes one residual and no balance. The "
-                  "hand-written midpoint row is this iteration without the library around "
-                  "it: seven stencil passes, two reductions and the loop's copy of the "
-                  "carried increments against one fused pass (XLA:CPU fuses neither a "
-                  "reduction nor a second stencil into a sweep's kernel).", ""]
+                  "increments are K = A⁻¹Z, no field evaluation after the solve), and three "
+                  "reductions over the momenta: the size of the first iterate (its "
+                  "correction from 0 and the tolerance scale) and the corrections of the "
+                  "other two sweeps; all paths iterate in one loop that carries two "
+                  "correction sizes per path (no per-path flags or selects); without an "
+                  "input the supplied power is not evaluated. Euler–Maruyama computes one "
+                  "residual and no balance. The hand-written midpoint row is this iteration "
+                  "without the library around it: seven stencil passes, three reductions and "
+                  "the loop's copy of the carried increments against one fused pass "
+                  "(XLA:CPU fuses neither a reduction nor a second stencil into a sweep's "
+                  "kernel).", ""]
     sj = res.get("shared_jacobian")
     if sj:
         c, rows = sj["config"], sj["rows"]

@@ -84,6 +84,34 @@ def test_gradients_match_finite_differences(scheme):
         np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-6, atol=1e-9)
 
 
+@pytest.mark.parametrize("adjoint", ["checkpointed", "direct"])
+def test_increments_drawn_in_blocks_are_the_per_step_ones(adjoint, monkeypatch):
+    """A small system's increments are drawn several steps at a time: the same numbers
+    (each from fold_in(key, k)), so the same paths, increments and gradients as one
+    draw a step."""
+    import importlib
+    core = importlib.import_module("sphnn.solve")
+    assert core._block_size(4, 1, 12) == 12 and core._block_size(4, 1, 7) == 1  # 7 < 8
+    assert core._block_size(64, 10**4, 500) == 1  # a large state: one draw a step
+    assert core._block_size(64, 1000, 400) == 8  # the largest divisor within the budget
+    assert core._block_size(64, 1000, 500) == 1  # 5 would be: too few to repay
+
+    def run(theta):
+        return sphnn.solve(oscillator(theta), jnp.array([1.0, -0.5]), 1.2, 0.05,
+                           key=jax.random.key(2), n_paths=4, save_every=12,
+                           control=Gain(jnp.array(0.4)), adjoint=adjoint)
+
+    loss = lambda theta: jnp.mean(run(theta).x[:, -1] ** 2)
+    theta = jnp.array([1.2, 0.3, 0.2])
+    blocked, g_blocked = run(theta), jax.grad(loss)(theta)
+    monkeypatch.setattr(core, "BLOCK_ELEMENTS", 0)  # one draw a step
+    single, g_single = run(theta), jax.grad(loss)(theta)
+    np.testing.assert_allclose(blocked.x, single.x, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(blocked.dW, single.dW, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(g_blocked, g_single, rtol=1e-13, atol=1e-15)
+    assert np.abs(np.asarray(blocked.dW)).max() > 0.1  # the noise is there
+
+
 def test_ou_pathwise_gradient_of_the_mean():
     """dX = −θX dt + σ dW: d E[X_T]/dθ = −T x₀ e^{−θT}; Euler–Maruyama's own mean
     is x₀(1 − θh)^N. The pathwise (forward-mode) derivative averaged over paths

@@ -16,7 +16,7 @@ from rich.console import Console
 from rich.table import Table
 
 
-class _BareFlags:
+class AbstractBareFlags:
     """Flags shown without a value: Typer ≥ 0.29 prints ``<bool>`` beside every flag
     (``--force <bool>``), as if it took one."""
 
@@ -28,11 +28,11 @@ class _BareFlags:
         return params
 
 
-class Command(_BareFlags, typer.core.TyperCommand):
+class Command(AbstractBareFlags, typer.core.TyperCommand):
     """A ``sphnn`` command (its flags shown bare)."""
 
 
-class _Group(_BareFlags, typer.core.TyperGroup):
+class _Group(AbstractBareFlags, typer.core.TyperGroup):
     pass
 
 

@@ -3,7 +3,9 @@
 Paths are advanced together (``vmap`` of the scheme's pure ``step`` over paths,
 ``lax.scan`` over steps); the Brownian increments of step ``k`` are drawn
 inside the loop from ``fold_in(key, k)``, so memory grows with the saved states
-only. [`solve`][sphnn.solve.solve] returns arrays (a [`Solution`][sphnn.solve.Solution]), never
+only (a small system draws those of a few steps at once, the same numbers in one
+call: a draw costs ~100 kernels whatever its size).
+[`solve`][sphnn.solve.solve] returns arrays (a [`Solution`][sphnn.solve.Solution]), never
 raises on what happens inside the loop (a per-path status says it) and runs under ``jit``,
 ``vmap`` and ``grad``; [`sphnn.simulate`][sphnn.simulate.simulate] is its eager wrapper (errors,
 progress bar, [`sphnn.Trajectory`][sphnn.Trajectory]).
@@ -546,19 +548,19 @@ def _integrate(scheme, system, u_fn, x0, t0, dt, key, factor, incs, n_save, save
     # a non-finite state persists under the scheme: look once per saved interval
     lazy = save_every > 1 and scheme.nonfinite_persists
 
-    def advance(p, k, x, uh):
+    def advance(p, k, x, uh, dW=None):
         # step k of every path: (x_next, aux, the input in effect, the increments)
         if hold is not None and m:
             uh = in_effect(p, k, x, uh)
-        dW = draw(p, k)
+        dW = draw(p, k) if dW is None else dW
         x_next, aux = step_all(p, p["t0"] + k * p["dt"], x, dW, uh)
         return constrain(x_next, mesh), dict(aux), uh, dW
 
-    def one_step(p, carry, k):
+    def one_step(p, carry, k, dW=None):
         # Increments and balance terms of an interval are summed in the carry:
         # memory O(P·M), not O(save_every·P·M).
         x, bad, code, uh, dw_sum, aux_sum = carry
-        x_next, aux, uh, dW = advance(p, k, x, uh)
+        x_next, aux, uh, dW = advance(p, k, x, uh, dW)
         ok = None if lazy else _finite(x_next)
         if "converged" in aux:
             converged = aux.pop("converged")
@@ -573,6 +575,16 @@ def _integrate(scheme, system, u_fn, x0, t0, dt, key, factor, incs, n_save, save
         aux_sum = {name: aux_sum[name] + v for name, v in aux.items()}
         return (x_next, bad, code, uh, dw_sum, aux_sum), None
 
+    # The increments of `block` steps are drawn by one vmapped call (the same numbers:
+    # each still from fold_in(key, k)): a step of a small system costs about as much
+    # as the ~100 kernels of one draw, whatever its size
+    block = _block_size(P, M, save_every) if (M and incs is None and mesh is None) else 1
+
+    def steps(p, carry, b):
+        ks = b * block + jnp.arange(block)
+        dWs = jax.vmap(lambda k: draw(p, k))(ks)
+        return jax.lax.scan(lambda c, kd: one_step(p, c, *kd), carry, (ks, dWs))[0], None
+
     def interval(p, carry, j):
         x, bad, code, uh = carry
         dw0 = jnp.zeros((P, M), dtype) if keep else None
@@ -580,8 +592,12 @@ def _integrate(scheme, system, u_fn, x0, t0, dt, key, factor, incs, n_save, save
                  for k, v in aux_shapes.items()}
         u_saved = in_effect(p, j * save_every, x, uh) if (hold is not None and m) else uh
         start = (x, uh)
-        (x, bad, code, uh, dw, aux), _ = loop(one_step, p, (x, bad, code, uh, dw0, zeros),
-                                              save_every, j * save_every)
+        c0 = (x, bad, code, uh, dw0, zeros)
+        if block > 1:
+            n_b = save_every // block
+            (x, bad, code, uh, dw, aux), _ = loop(steps, p, c0, n_b, j * n_b)
+        else:
+            (x, bad, code, uh, dw, aux), _ = loop(one_step, p, c0, save_every, j * save_every)
         if lazy:
             bad, code = locate(p, j, start, x, bad, code)
         if progress is not None:
@@ -631,6 +647,22 @@ def _integrate(scheme, system, u_fn, x0, t0, dt, key, factor, incs, n_save, save
     balance = {k: v.T for k, v in bals.items()} if bals else None
     return Solution(t=ts, x=xs, u=u, y=y, dW=dW, balance=balance, status=code,
                     first_bad_step=bad)
+
+
+#: Increments (floats) up to which the steps' draws are made in blocks.
+BLOCK_ELEMENTS = 2**19
+#: The fewest and the most steps drawn at once.
+MIN_BLOCK, MAX_BLOCK = 8, 64
+
+
+def _block_size(P: int, M: int, save_every: int) -> int:
+    """Steps whose ``(P, M)`` increments are drawn at once: the largest divisor of
+    ``save_every`` with at most `BLOCK_ELEMENTS` floats and `MAX_BLOCK` steps (a
+    block of a large system would be a pass over memory of its own), or 1 below
+    `MIN_BLOCK` (a few steps do not repay the second loop's compilation)."""
+    cap = min(MAX_BLOCK, BLOCK_ELEMENTS // max(1, P * M), save_every)
+    size = max([d for d in range(1, cap + 1) if save_every % d == 0], default=1)
+    return size if size >= MIN_BLOCK else 1
 
 
 def _finite(x):
