@@ -91,10 +91,11 @@ def test_increments_drawn_in_blocks_are_the_per_step_ones(adjoint, monkeypatch):
     draw a step."""
     import importlib
     core = importlib.import_module("sphnn.solve")
-    assert core._block_size(4, 1, 12) == 12 and core._block_size(4, 1, 7) == 1  # 7 < 8
+    assert core._block_size(4, 1, 12) == 12 and core._block_size(4, 1, 7) == 7
+    assert core._block_size(4, 1, 3) == 1  # too few steps to repay a second loop
     assert core._block_size(64, 10**4, 500) == 1  # a large state: one draw a step
-    assert core._block_size(64, 1000, 400) == 8  # the largest divisor within the budget
-    assert core._block_size(64, 1000, 500) == 1  # 5 would be: too few to repay
+    assert core._block_size(64, 1000, 400) == 16  # the budget's 16 steps divide 400
+    assert core._block_size(64, 1000, 500) == 10  # the largest divisor within the budget
 
     def run(theta):
         return sphnn.solve(oscillator(theta), jnp.array([1.0, -0.5]), 1.2, 0.05,

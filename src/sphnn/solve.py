@@ -650,9 +650,9 @@ def _integrate(scheme, system, u_fn, x0, t0, dt, key, factor, incs, n_save, save
 
 
 #: Increments (floats) up to which the steps' draws are made in blocks.
-BLOCK_ELEMENTS = 2**19
+BLOCK_ELEMENTS = 2**20
 #: The fewest and the most steps drawn at once.
-MIN_BLOCK, MAX_BLOCK = 8, 64
+MIN_BLOCK, MAX_BLOCK = 4, 64
 
 
 def _block_size(P: int, M: int, save_every: int) -> int:
