@@ -33,7 +33,7 @@ class Command(AbstractBareFlags, typer.core.TyperCommand):
 
 
 class _Group(AbstractBareFlags, typer.core.TyperGroup):
-    pass
+    """The ``sphnn`` group (its ``--help`` shown bare)."""
 
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, cls=_Group,

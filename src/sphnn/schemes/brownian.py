@@ -1,8 +1,9 @@
 """Brownian increments for the driver loop.
 
-Increments are drawn from ``fold_in(key, step)`` for each step (the driver draws a
-few steps' at once for a small system, never a ``(paths, steps, M)`` array), and
-correlated through a square root ``L`` of the correlation matrix (``ΔW = √h L ξ``).
+Increments are drawn from ``fold_in(key, step)`` for each step (the driver draws
+those of a few steps at once for a small system, never a ``(paths, steps, M)``
+array), and correlated through a square root ``L`` of the correlation matrix
+(``ΔW = √h L ξ``).
 """
 
 from __future__ import annotations

@@ -66,7 +66,7 @@ def newton_solve(scheme, F, y0, args, jacobian=None, inverse=False, update=None)
     - ``"picard"``: fixed-point iteration ``y ← y − F(y)`` stopped by the
       a-posteriori bound of a contraction, ``|y_k − y*| ≤ q/(1 − q) |y_k − y_{k−1}|
       ≤ atol + rtol |y_1|`` with ``q`` the observed contraction ratio (tested from
-      the third iterate on, when two corrections are known); the step is reported
+      the second iterate on, when two corrections are known); the step is reported
       non-convergent when ``q ≥ 1`` (no contraction: the iteration does not
       converge there). One residual a step: the cheapest for non-stiff large
       systems (``h Lip(f) ≪ 1``). ``update = (sweep, split, join)``, when given,
