@@ -400,7 +400,9 @@ def markdown(res: dict) -> str:
         lines += [f"**Networks, Euler–Maruyama** ({c['paths']} paths × {c['steps']} steps, "
                   f"dt = {c['dt']:g}, best of {c['rounds']} rounds): `agents_ring(N)` (a "
                   "`SeparablePHS`), the ring assembled by `interconnect` and the hand-written "
-                  "(P, N) scan (same increments).", "",
+                  "(P, N) scan (same increments; sphnn draws those of several steps in one "
+                  "call up to 2²⁰ numbers, N = 100 and 1000 here, the scan one step at a "
+                  "time).", "",
                   "| N | implementation | wall (s) | CPU (s) | ns/(agent·step), CPU | "
                   "throughput vs scan, wall | CPU | paired median | max Δx vs scan |",
                   "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
