@@ -75,7 +75,7 @@ def test_simulation_matches_agents_ring():
 def test_cyclic_shifts_match_roll():
     # every offset of a band, d ≡ ±1 (one pad and a select) and any other (two pads),
     # on copies with and without per-copy components
-    from sphnn.structured_network import _shift
+    from sphnn.operators import cyclic_shift as _shift
     for N in (2, 3, 7):
         for shape in ((N,), (N, 3)):
             y = jax.random.normal(jax.random.key(N), shape)

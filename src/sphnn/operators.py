@@ -7,16 +7,39 @@ stochastic calculus can both use it.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import lineax as lx
 from jaxtyping import Array
 
-__all__ = ["as_dense", "evaluate", "inner", "is_constant", "matmul", "matvec", "operator_shape",
-           "rmatvec", "to_field"]
+__all__ = ["as_dense", "cyclic_shift", "evaluate", "inner", "is_constant", "matmul", "matvec",
+           "operator_shape", "rmatvec", "to_field"]
 
 
 #: Columns up to which a dense product is written as a sum of scaled columns.
 SMALL = 4
+
+
+def cyclic_shift(y, d: int):
+    """``y[(r + d) mod N]`` along the first axis (``N = y.shape[0]``), the stencil of
+    matrix-free ring and band operators. For ``d ≡ ±1`` the shifted interior is one
+    pad and the wrapped row a select, both fused into the consumer's loop; a second
+    pad for the wrapped rows (any other ``d``) XLA:CPU materialises as an array of its
+    own (one more pass), and ``jnp.roll``'s concatenation is a pass of its own."""
+    N = y.shape[0]
+    d %= N
+    if d == 0:
+        return y
+    zero = jnp.zeros((), y.dtype)
+    rest = [(0, 0, 0)] * (y.ndim - 1)
+    if d in (1, N - 1):
+        e = 1 if d == 1 else -1
+        edge = N - 1 if e == 1 else 0
+        row = jnp.arange(N).reshape(N, *([1] * (y.ndim - 1)))
+        return jnp.where(row == edge, y[(edge + e) % N],
+                         jax.lax.pad(y, zero, [(-e, e, 0), *rest]))
+    return (jax.lax.pad(y, zero, [(-d, d, 0), *rest])
+            + jax.lax.pad(y[:d], zero, [(N - d, 0, 0), *rest]))
 
 
 def matvec(M, v):

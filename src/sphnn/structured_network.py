@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from .operators import is_constant
+from .operators import cyclic_shift, is_constant
 from .structure import PHS, AbstractExplicitPHS, Convention, Matrix, adopt
 
 #: Bands (distinct cyclic offsets) up to which a coupling block is applied by shifts.
@@ -60,27 +60,6 @@ def _small_matmul(V, A, transpose=False):
         return V @ A
     cols = [sum(V[:, j] * A[j, i] for j in range(k)) for i in range(l_)]
     return jnp.stack(cols, axis=1)
-
-
-def _shift(y, d: int):
-    """``y[(r + d) mod N]`` along the first axis. For ``d ≡ ±1`` the shifted interior
-    is one pad and the wrapped row a select, both fused into the consumer's loop; a
-    second pad for the wrapped rows (any other ``d``) XLA:CPU materialises as an
-    array of its own (one more pass over it)."""
-    N = y.shape[0]
-    d %= N
-    if d == 0:
-        return y
-    zero = jnp.zeros((), y.dtype)
-    rest = [(0, 0, 0)] * (y.ndim - 1)
-    if d in (1, N - 1):
-        e = 1 if d == 1 else -1
-        edge = N - 1 if e == 1 else 0
-        row = jnp.arange(N).reshape(N, *([1] * (y.ndim - 1)))
-        return jnp.where(row == edge, y[(edge + e) % N],
-                         jax.lax.pad(y, zero, [(-e, e, 0), *rest]))
-    return (jax.lax.pad(y, zero, [(-d, d, 0), *rest])
-            + jax.lax.pad(y[:d], zero, [(N - d, 0, 0), *rest]))
 
 
 class _Block(eqx.Module):
@@ -131,7 +110,7 @@ class _Block(eqx.Module):
             return jax.ops.segment_sum(self.v * w[self.c], self.r, num_segments=self.rows)
         out = None
         for d, a, wt in zip(self.offsets, self.uniform, self.weights, strict=True):
-            wd = _shift(w, d) if shifted is None else shifted(d)
+            wd = cyclic_shift(w, d) if shifted is None else shifted(d)
             term = wd * (a if a is not None else wt)
             out = term if out is None else out + term
         return out
@@ -244,8 +223,8 @@ class NetworkPHS(AbstractExplicitPHS):
 
             def at(d):
                 if d % s.m:
-                    return _shift(Y[b], d)
-                Xs = _shift(X[b], d // s.m)
+                    return cyclic_shift(Y[b], d)
+                Xs = cyclic_shift(X[b], d // s.m)
                 return _small_matmul(jax.vmap(system.grad_H)(Xs), system.G).reshape(-1)
             return at
 

@@ -2,37 +2,20 @@
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
+from ..operators import cyclic_shift
 from ..structured import SeparablePHS
-
-
-def _next(v):
-    """``v_{n+1}`` (indices mod N): the shifted interior as one pad and the wrapped
-    entry as a select. XLA fuses both into the consumer's loop, where ``jnp.roll``'s
-    concatenation is a pass of its own and a second pad for the wrapped entry is
-    materialised as a state-sized array (one more pass per stencil)."""
-    N = v.shape[-1]
-    shifted = jax.lax.pad(v, jnp.zeros((), v.dtype), [(-1, 1, 0)])
-    return jnp.where(jnp.arange(N) == N - 1, v[0], shifted)
-
-
-def _prev(v):
-    """``v_{n−1}`` (indices mod N), as `_next`."""
-    N = v.shape[-1]
-    shifted = jax.lax.pad(v, jnp.zeros((), v.dtype), [(1, -1, 0)])
-    return jnp.where(jnp.arange(N) == 0, v[-1], shifted)
 
 
 def ring_difference(v):
     """``(D v)_n = v_{n+1} − v_n`` (indices mod N)."""
-    return _next(v) - v
+    return cyclic_shift(v, 1) - v
 
 
 def ring_difference_T(v):
     """``(Dᵀ v)_n = v_{n−1} − v_n``."""
-    return _prev(v) - v
+    return cyclic_shift(v, -1) - v
 
 
 def agents_ring(N: int = 10, alpha: float = 1.0, beta: float = 0.5, sigma: float = 0.1,
@@ -59,7 +42,7 @@ def agents_ring(N: int = 10, alpha: float = 1.0, beta: float = 0.5, sigma: float
     def damping(p):
         # β DᵀD p = β(2p_n − p_{n+1} − p_{n−1}) from p's shifts directly: the nested
         # Dᵀ(D p) pads a padded expression, which XLA:CPU fuses at ~2× the cost.
-        return beta * (2 * p - _next(p) - _prev(p))
+        return beta * (2 * p - cyclic_shift(p, 1) - cyclic_shift(p, -1))
 
     return SeparablePHS(
         lambda Q: 0.5 * a2 * jnp.sum(Q**2), lambda p: 0.5 * jnp.sum(p**2),
